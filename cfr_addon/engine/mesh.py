@@ -1,0 +1,652 @@
+"""Triangle meshes: the `TriMesh` container, topology, checks that name the problem, repairs.
+
+Conventions used throughout the engine:
+- vertices (V, 3) float64 in millimetres, faces (F, 3) int64, counter-clockwise seen from
+  outside (right-hand rule gives the outward normal);
+- corner i of a face is opposite its edge i, the edge from corner (i+1)%3 to (i+2)%3;
+- a surface point is a face index plus barycentric coordinates (3,) that sum to 1.
+
+Everything is vectorised; no Python loop runs over vertices or faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .chains import order_chains
+
+NEXT = np.array([1, 2, 0])
+PREV = np.array([2, 0, 1])
+
+
+class MeshError(ValueError):
+    """A mesh cannot be used as it is. The message is one sentence a user can act on."""
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+class TriMesh:
+    """An immutable triangle mesh with lazily computed, cached topology and geometry.
+
+    vertices: (V, 3) float64, millimetres. faces: (F, 3) int64 vertex indices.
+    Construction only checks shapes and index range (without those nothing else can be
+    computed); everything else is reported by `check()`.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        v = np.array(vertices, dtype=np.float64, copy=True)
+        f = np.array(faces, copy=True)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise MeshError(f"Vertices must be an array of shape (V, 3), got {v.shape}.")
+        if f.size == 0:
+            f = f.reshape(0, 3)
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise MeshError(
+                f"Faces must be triangles, an array of shape (F, 3), got {f.shape}; "
+                "triangulate the mesh first."
+            )
+        if f.size and not np.issubdtype(f.dtype, np.integer):
+            if not np.all(np.equal(np.mod(f, 1), 0)):
+                raise MeshError("Face indices must be whole numbers.")
+        f = f.astype(np.int64)
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            bad = int(np.flatnonzero((f < 0).any(1) | (f >= len(v)).any(1))[0])
+            raise MeshError(
+                f"Face {bad} refers to vertex {f[bad].tolist()} but the mesh has only "
+                f"{len(v)} vertices; the file is corrupt or was cut short."
+            )
+        self._v = _readonly(v)
+        self._f = _readonly(f)
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def vertices(self) -> np.ndarray:
+        """(V, 3) float64, millimetres, read-only."""
+        return self._v
+
+    @property
+    def faces(self) -> np.ndarray:
+        """(F, 3) int64, read-only."""
+        return self._f
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self._v)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self._f)
+
+    def __repr__(self) -> str:
+        return f"TriMesh(n_vertices={self.n_vertices}, n_faces={self.n_faces})"
+
+    def with_vertices(self, vertices: np.ndarray) -> TriMesh:
+        """Same connectivity, new positions (V, 3)."""
+        return TriMesh(vertices, self._f)
+
+    # ---------------------------------------------------------------- geometry
+    @cached_property
+    def corner_edge_vectors(self) -> np.ndarray:
+        """(F, 3, 3): vector of edge i, from corner (i+1)%3 to corner (i+2)%3."""
+        p = self._v[self._f]
+        return _readonly(p[:, PREV] - p[:, NEXT])
+
+    @cached_property
+    def face_cross(self) -> np.ndarray:
+        """(F, 3) (p1 - p0) x (p2 - p0); length is twice the area, direction the normal."""
+        p = self._v[self._f]
+        return _readonly(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(F,) float64, mm^2."""
+        return _readonly(0.5 * np.linalg.norm(self.face_cross, axis=1))
+
+    @cached_property
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) unit normals; zero for zero-area faces."""
+        c = self.face_cross
+        n = np.linalg.norm(c, axis=1, keepdims=True)
+        return _readonly(np.divide(c, n, out=np.zeros_like(c), where=n > 0))
+
+    @cached_property
+    def vertex_normals(self) -> np.ndarray:
+        """(V, 3) unit, area-weighted average of incident face normals."""
+        idx = self._f.ravel()
+        c = np.repeat(self.face_cross, 3, axis=0)
+        acc = np.stack([np.bincount(idx, c[:, k], self.n_vertices) for k in range(3)], axis=1)
+        n = np.linalg.norm(acc, axis=1, keepdims=True)
+        return _readonly(np.divide(acc, n, out=np.zeros_like(acc), where=n > 0))
+
+    @cached_property
+    def edge_lengths(self) -> np.ndarray:
+        """(E,) float64, mm, in the order of `edges`."""
+        e = self.edges
+        return _readonly(np.linalg.norm(self._v[e[:, 1]] - self._v[e[:, 0]], axis=1))
+
+    @cached_property
+    def mean_edge_length(self) -> float:
+        """Mean length of the unique edges, mm (the unit of every relative threshold)."""
+        return float(self.edge_lengths.mean()) if len(self.edges) else 0.0
+
+    @cached_property
+    def bbox_diagonal(self) -> float:
+        """Length of the bounding-box diagonal of the referenced vertices, mm."""
+        used = self._v[np.unique(self._f)] if self.n_faces else self._v
+        if len(used) == 0:
+            return 0.0
+        return float(np.linalg.norm(np.ptp(used, axis=0)))
+
+    @cached_property
+    def vertex_areas(self) -> np.ndarray:
+        """(V,) barycentric (one third of incident face areas) vertex area, mm^2."""
+        return _readonly(
+            np.bincount(self._f.ravel(), np.repeat(self.face_areas / 3.0, 3), self.n_vertices)
+        )
+
+    @property
+    def total_area(self) -> float:
+        return float(self.face_areas.sum())
+
+    # ---------------------------------------------------------------- topology
+    @cached_property
+    def _edge_topology(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unique undirected edges (E, 2) sorted, face_edges (F, 3), edge face counts (E,)."""
+        f = self._f
+        a = f[:, NEXT].ravel()
+        b = f[:, PREV].ravel()
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        keys = lo * max(self.n_vertices, 1) + hi
+        uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+        n = max(self.n_vertices, 1)
+        edges = np.stack([uniq // n, uniq % n], axis=1)
+        return _readonly(edges), _readonly(inverse.reshape(-1, 3)), _readonly(counts)
+
+    @property
+    def edges(self) -> np.ndarray:
+        """(E, 2) int64 unique undirected edges, each (low, high)."""
+        return self._edge_topology[0]
+
+    @property
+    def face_edges(self) -> np.ndarray:
+        """(F, 3) int64: index into `edges` of the edge opposite each corner."""
+        return self._edge_topology[1]
+
+    @property
+    def edge_face_count(self) -> np.ndarray:
+        """(E,) number of faces on each edge: 1 boundary, 2 interior, >2 non-manifold."""
+        return self._edge_topology[2]
+
+    @cached_property
+    def edge_faces(self) -> np.ndarray:
+        """(E, 2) the (up to) two faces on each edge, -1 where missing; for non-manifold
+        edges two of the faces, arbitrarily."""
+        fe = self.face_edges.ravel()
+        face_id = np.repeat(np.arange(self.n_faces), 3)
+        order = np.argsort(fe, kind="stable")
+        fe_sorted, face_sorted = fe[order], face_id[order]
+        start = np.searchsorted(fe_sorted, np.arange(len(self.edges)))
+        out = np.full((len(self.edges), 2), -1, dtype=np.int64)
+        out[:, 0] = face_sorted[start]
+        second = start + 1
+        ok = (self.edge_face_count >= 2) & (second < fe_sorted.size)
+        out[ok, 1] = face_sorted[second[ok]]
+        return _readonly(out)
+
+    @cached_property
+    def face_neighbors(self) -> np.ndarray:
+        """(F, 3): face across edge i (opposite corner i), -1 on boundary or non-manifold."""
+        ef = self.edge_faces
+        fe = self.face_edges
+        manifold = self.edge_face_count[fe] == 2
+        a, b = ef[fe, 0], ef[fe, 1]
+        own = np.arange(self.n_faces)[:, None]
+        other = np.where(a == own, b, a)
+        return _readonly(np.where(manifold, other, -1))
+
+    @cached_property
+    def adjacency(self) -> sp.csr_matrix:
+        """(V, V) symmetric boolean vertex adjacency along edges, CSR."""
+        e = self.edges
+        n = self.n_vertices
+        data = np.ones(2 * len(e), dtype=bool)
+        a = sp.csr_matrix(
+            (data, (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)
+        )
+        return a
+
+    @cached_property
+    def vertex_faces(self) -> sp.csr_matrix:
+        """(V, F) incidence, CSR; row v lists the faces around vertex v."""
+        n, m = self.n_vertices, self.n_faces
+        rows = self._f.ravel()
+        cols = np.repeat(np.arange(m), 3)
+        return sp.csr_matrix((np.ones(rows.size, dtype=bool), (rows, cols)), shape=(n, m))
+
+    @cached_property
+    def _components(self) -> tuple[int, np.ndarray]:
+        n, labels = connected_components(self.adjacency, directed=False)
+        return n, _readonly(labels.astype(np.int64))
+
+    @property
+    def n_components(self) -> int:
+        """Connected components among referenced vertices (isolated vertices not counted)."""
+        labels = self._components[1]
+        return int(np.unique(labels[np.unique(self._f)]).size) if self.n_faces else 0
+
+    @property
+    def vertex_component(self) -> np.ndarray:
+        """(V,) component label of each vertex (isolated vertices get labels of their own)."""
+        return self._components[1]
+
+    @cached_property
+    def boundary_vertex_mask(self) -> np.ndarray:
+        """(V,) True on vertices that lie on a boundary edge."""
+        mask = np.zeros(self.n_vertices, dtype=bool)
+        mask[self.edges[self.edge_face_count == 1].ravel()] = True
+        return _readonly(mask)
+
+    @cached_property
+    def boundary_loops(self) -> list[np.ndarray]:
+        """Ordered boundary loops, each (K,) vertex indices, walked in the faces' direction
+        (the surface lies to the left), longest loop (by length in mm) first."""
+        fe = self.face_edges
+        is_b = self.edge_face_count[fe] == 1
+        f_idx, corner = np.nonzero(is_b)
+        if f_idx.size == 0:
+            return []
+        src = self._f[f_idx, NEXT[corner]]
+        dst = self._f[f_idx, PREV[corner]]
+        n_out = np.bincount(src, minlength=self.n_vertices)
+        if np.any(n_out > 1):
+            v = int(np.flatnonzero(n_out > 1)[0])
+            raise MeshError(
+                f"Vertex {v} is where two boundary loops touch (a non-manifold vertex); "
+                "split or weld it before tracing boundaries."
+            )
+        he_of_src = np.full(self.n_vertices, -1, dtype=np.int64)
+        he_of_src[src] = np.arange(src.size)
+        succ = he_of_src[dst]
+        loops = [src[c.nodes] for c in order_chains(succ) if c.closed]
+        lengths = [self.loop_length(lp) for lp in loops]
+        order = np.argsort(lengths)[::-1]
+        return [_readonly(loops[i]) for i in order]
+
+    def loop_length(self, loop: np.ndarray) -> float:
+        """Length in mm of a closed vertex loop (K,)."""
+        p = self._v[loop]
+        return float(np.linalg.norm(p - np.roll(p, -1, axis=0), axis=1).sum())
+
+    @property
+    def outer_boundary(self) -> np.ndarray:
+        """(K,) the longest boundary loop: the face's outer rim; empty if closed."""
+        loops = self.boundary_loops
+        return loops[0] if loops else np.zeros(0, dtype=np.int64)
+
+    @property
+    def holes(self) -> list[np.ndarray]:
+        """Boundary loops other than the outer one (nostrils, gaps)."""
+        return self.boundary_loops[1:]
+
+    # ------------------------------------------------------------------ checks
+    def check(self) -> MeshReport:
+        """Every problem found, each with the offending element indices."""
+        return check_mesh(self)
+
+
+# ============================================================== surface points
+@dataclass(frozen=True)
+class SurfacePoints:
+    """K points on a mesh: face (K,) int64 and barycentric coordinates bary (K, 3)."""
+
+    face: np.ndarray
+    bary: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "face", np.asarray(self.face, dtype=np.int64).reshape(-1))
+        object.__setattr__(self, "bary", np.asarray(self.bary, dtype=np.float64).reshape(-1, 3))
+        if len(self.face) != len(self.bary):
+            raise ValueError("face and bary must have the same length")
+
+    def __len__(self) -> int:
+        return len(self.face)
+
+    def xyz(self, mesh: TriMesh) -> np.ndarray:
+        """(K, 3) positions, mm."""
+        return np.einsum("kj,kjc->kc", self.bary, mesh.vertices[mesh.faces[self.face]])
+
+    def interpolate(self, mesh: TriMesh, values: np.ndarray) -> np.ndarray:
+        """Values (V, ...) per vertex, linearly interpolated at the points -> (K, ...)."""
+        vals = np.asarray(values)[mesh.faces[self.face]]  # (K, 3, ...)
+        return np.einsum("kj,kj...->k...", self.bary, vals)
+
+    def nearest_vertex(self, mesh: TriMesh) -> np.ndarray:
+        """(K,) the face corner closest to each point (largest barycentric weight is not
+        always the closest on skewed faces, so distances are compared)."""
+        corners = mesh.faces[self.face]
+        d = np.linalg.norm(mesh.vertices[corners] - self.xyz(mesh)[:, None, :], axis=2)
+        return corners[np.arange(len(self)), np.argmin(d, axis=1)]
+
+    @staticmethod
+    def at_vertices(mesh: TriMesh, vertices: np.ndarray) -> SurfacePoints:
+        """Points exactly at mesh vertices (one incident face each)."""
+        v = np.asarray(vertices, dtype=np.int64).reshape(-1)
+        vf = mesh.vertex_faces
+        if np.any(np.diff(vf.indptr)[v] == 0):
+            raise MeshError("A requested vertex belongs to no face.")
+        face = vf.indices[vf.indptr[v]]
+        bary = (mesh.faces[face] == v[:, None]).astype(np.float64)
+        return SurfacePoints(face, bary)
+
+    def take(self, idx: np.ndarray) -> SurfacePoints:
+        return SurfacePoints(self.face[idx], self.bary[idx])
+
+    @staticmethod
+    def concat(parts: list[SurfacePoints]) -> SurfacePoints:
+        if not parts:
+            return SurfacePoints(np.zeros(0, np.int64), np.zeros((0, 3)))
+        return SurfacePoints(np.concatenate([p.face for p in parts]),
+                             np.concatenate([p.bary for p in parts]))
+
+
+# ====================================================================== checks
+@dataclass(frozen=True)
+class MeshIssue:
+    """One problem: a short code, a one-sentence message, and where it is."""
+
+    code: str
+    message: str
+    element: str  # "vertex", "face" or "edge"
+    indices: np.ndarray = field(repr=False)
+    blocking: bool = True
+
+
+@dataclass(frozen=True)
+class MeshReport:
+    issues: tuple[MeshIssue, ...]
+
+    @property
+    def ok(self) -> bool:
+        return not any(i.blocking for i in self.issues)
+
+    def codes(self) -> set[str]:
+        return {i.code for i in self.issues}
+
+    def __getitem__(self, code: str) -> MeshIssue:
+        for i in self.issues:
+            if i.code == code:
+                return i
+        raise KeyError(code)
+
+    def __str__(self) -> str:
+        return "mesh ok" if not self.issues else "\n".join(i.message for i in self.issues)
+
+
+def _first(idx: np.ndarray, n: int = 5) -> str:
+    s = ", ".join(str(int(i)) for i in np.asarray(idx).ravel()[:n])
+    return s + (", ..." if np.asarray(idx).size > n else "")
+
+
+def degenerate_face_mask(mesh: TriMesh, rel_area: float = 1e-10) -> np.ndarray:
+    """(F,) True for faces with a repeated vertex or area below rel_area x (mean edge)^2."""
+    f = mesh.faces
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    h = mesh.mean_edge_length
+    tiny = mesh.face_areas <= rel_area * h * h
+    return repeated | tiny | ~np.isfinite(mesh.face_areas)
+
+
+def duplicate_face_mask(mesh: TriMesh) -> np.ndarray:
+    """(F,) True for every face after the first that uses the same three vertices."""
+    if mesh.n_faces == 0:
+        return np.zeros(0, dtype=bool)
+    s = np.sort(mesh.faces, axis=1)
+    _, first, inverse = np.unique(s, axis=0, return_index=True, return_inverse=True)
+    return first[inverse.ravel()] != np.arange(mesh.n_faces)
+
+
+def nonmanifold_vertex_mask(mesh: TriMesh) -> np.ndarray:
+    """(V,) True where the faces around a vertex form more than one fan.
+
+    The corners at a vertex are linked when their faces share a manifold edge through it;
+    a manifold vertex has its corners in exactly one linked group.
+    """
+    f = mesh.faces
+    nf = mesh.n_faces
+    ef = mesh.edge_faces
+    good = np.flatnonzero(mesh.edge_face_count == 2)
+    if nf == 0:
+        return np.zeros(mesh.n_vertices, dtype=bool)
+    corner_id = np.arange(3 * nf).reshape(nf, 3)
+    rows, cols = [], []
+    for end in (0, 1):
+        v = mesh.edges[good, end]
+        fa, fb = ef[good, 0], ef[good, 1]
+        ca = np.argmax(f[fa] == v[:, None], axis=1)
+        cb = np.argmax(f[fb] == v[:, None], axis=1)
+        rows.append(corner_id[fa, ca])
+        cols.append(corner_id[fb, cb])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    g = sp.coo_matrix((np.ones(r.size), (r, c)), shape=(3 * nf, 3 * nf))
+    _, lab = connected_components(g, directed=False)
+    pairs = np.unique(np.stack([f.ravel(), lab], axis=1), axis=0)
+    fans = np.bincount(pairs[:, 0], minlength=mesh.n_vertices)
+    return fans > 1
+
+
+def inconsistent_edge_mask(mesh: TriMesh) -> np.ndarray:
+    """(E,) True on interior edges whose two faces run through them the same way
+    (the faces' orientations disagree)."""
+    f = mesh.faces
+    a = f[:, NEXT].ravel()
+    b = f[:, PREV].ravel()
+    sign = np.where(a < b, 1, -1)
+    s = np.bincount(mesh.face_edges.ravel(), sign, minlength=len(mesh.edges))
+    return (mesh.edge_face_count == 2) & (s != 0)
+
+
+def check_mesh(mesh: TriMesh, *, rel_area: float = 1e-10) -> MeshReport:
+    """Run every check; see `MeshIssue.code` values in the source below."""
+    issues: list[MeshIssue] = []
+    v, f = mesh.vertices, mesh.faces
+
+    bad_v = np.flatnonzero(~np.isfinite(v).all(axis=1))
+    if bad_v.size:
+        issues.append(MeshIssue(
+            "nonfinite", f"{bad_v.size} vertices have NaN or infinite coordinates "
+            f"(vertices {_first(bad_v)}); fix or delete them in the source mesh.",
+            "vertex", bad_v))
+        return MeshReport(tuple(issues))  # geometry below would be meaningless
+    if mesh.n_faces == 0:
+        issues.append(MeshIssue("empty", "The mesh has no faces.", "face", np.zeros(0, int)))
+        return MeshReport(tuple(issues))
+
+    deg = np.flatnonzero(degenerate_face_mask(mesh, rel_area))
+    if deg.size:
+        issues.append(MeshIssue(
+            "degenerate_faces", f"{deg.size} faces have zero area (faces {_first(deg)}); "
+            "remove them (drop_degenerate_faces) before geodesic work.", "face", deg))
+    dup = np.flatnonzero(duplicate_face_mask(mesh))
+    if dup.size:
+        issues.append(MeshIssue(
+            "duplicate_faces", f"{dup.size} faces repeat another face's vertices "
+            f"(faces {_first(dup)}); remove the duplicates.", "face", dup))
+    nm_e = np.flatnonzero(mesh.edge_face_count > 2)
+    if nm_e.size:
+        ev = mesh.edges[nm_e[0]]
+        issues.append(MeshIssue(
+            "nonmanifold_edges", f"{nm_e.size} edges are shared by more than two faces "
+            f"(first between vertices {ev[0]} and {ev[1]}); separate or delete the extra "
+            "faces.", "edge", nm_e))
+    nm_v = np.flatnonzero(nonmanifold_vertex_mask(mesh))
+    if nm_v.size:
+        issues.append(MeshIssue(
+            "nonmanifold_vertices", f"{nm_v.size} vertices join surfaces that touch only at "
+            f"a point (vertices {_first(nm_v)}); split or delete them.", "vertex", nm_v))
+    inc = np.flatnonzero(inconsistent_edge_mask(mesh))
+    if inc.size:
+        ev = mesh.edges[inc[0]]
+        issues.append(MeshIssue(
+            "inconsistent_orientation", f"{inc.size} edges join faces with opposite "
+            f"orientation (first between vertices {ev[0]} and {ev[1]}); recalculate "
+            "normals so they all point outward.", "edge", inc))
+    unref = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)) == 0)
+    if unref.size:
+        issues.append(MeshIssue(
+            "unreferenced_vertices", f"{unref.size} vertices belong to no face "
+            f"(vertices {_first(unref)}); they are ignored.", "vertex", unref,
+            blocking=False))
+    if mesh.n_components > 1:
+        lab = mesh.vertex_component
+        used = np.unique(f)
+        comps, sizes = np.unique(lab[used], return_counts=True)
+        small = np.setdiff1d(used, used[lab[used] == comps[np.argmax(sizes)]])
+        issues.append(MeshIssue(
+            "several_components", f"The mesh has {comps.size} separate pieces (largest "
+            f"{sizes.max()} vertices); keep the face's piece (keep_component) first.",
+            "vertex", small))
+    return MeshReport(tuple(issues))
+
+
+def require_clean(mesh: TriMesh, allow: tuple[str, ...] = ("unreferenced_vertices",)) -> None:
+    """Raise MeshError with the first blocking problem unless its code is in `allow`."""
+    for issue in check_mesh(mesh).issues:
+        if issue.blocking and issue.code not in allow:
+            raise MeshError(issue.message)
+
+
+# ===================================================================== repairs
+@dataclass(frozen=True)
+class Repaired:
+    """A new mesh and where its elements came from.
+
+    vertex_map: (V_new,) index of the input vertex each new vertex comes from.
+    face_map: (F_new,) index of the input face each new face comes from.
+    """
+
+    mesh: TriMesh
+    vertex_map: np.ndarray
+    face_map: np.ndarray
+
+
+def submesh(mesh: TriMesh, face_mask: np.ndarray) -> Repaired:
+    """Keep the faces where face_mask (F,) is True and the vertices they use."""
+    face_map = np.flatnonzero(np.asarray(face_mask, dtype=bool))
+    f = mesh.faces[face_map]
+    vertex_map, inv = np.unique(f.ravel(), return_inverse=True)
+    new = TriMesh(mesh.vertices[vertex_map], inv.reshape(-1, 3))
+    return Repaired(new, vertex_map, face_map)
+
+
+def remove_unreferenced_vertices(mesh: TriMesh) -> Repaired:
+    return submesh(mesh, np.ones(mesh.n_faces, dtype=bool))
+
+
+def drop_degenerate_faces(mesh: TriMesh, rel_area: float = 1e-10) -> Repaired:
+    """Remove zero-area and duplicate faces and the vertices left unused."""
+    keep = ~degenerate_face_mask(mesh, rel_area) & ~duplicate_face_mask(mesh)
+    return submesh(mesh, keep)
+
+
+def weld_vertices(mesh: TriMesh, rel_tol: float = 1e-4) -> Repaired:
+    """Merge vertices closer than rel_tol x mean edge length (duplicated vertices from STL
+    files or marching-cubes seams). Faces that collapse are removed. Each group keeps the
+    coordinates of its lowest-index vertex."""
+    tol = rel_tol * mesh.mean_edge_length
+    pairs = cKDTree(mesh.vertices).query_pairs(tol, output_type="ndarray")
+    n = mesh.n_vertices
+    g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    rep = np.full(lab.max() + 1, n, dtype=np.int64)
+    np.minimum.at(rep, lab, np.arange(n))
+    f = rep[lab][mesh.faces]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    face_map = np.flatnonzero(keep)
+    vertex_map, inv = np.unique(f[keep].ravel(), return_inverse=True)
+    new = TriMesh(mesh.vertices[vertex_map], inv.reshape(-1, 3))
+    dedup = drop_degenerate_faces(new, rel_area=0.0)
+    return Repaired(dedup.mesh, vertex_map[dedup.vertex_map], face_map[dedup.face_map])
+
+
+def keep_component(mesh: TriMesh, vertex: int | None = None) -> Repaired:
+    """Keep the connected piece that holds `vertex`, or the one with most faces."""
+    lab = mesh.vertex_component
+    face_lab = lab[mesh.faces[:, 0]]
+    if vertex is None:
+        if mesh.n_faces == 0:
+            raise MeshError("The mesh has no faces.")
+        target = np.bincount(face_lab).argmax()
+    else:
+        if not 0 <= vertex < mesh.n_vertices:
+            raise MeshError(f"Vertex {vertex} does not exist in a mesh of {mesh.n_vertices}.")
+        target = lab[vertex]
+    return submesh(mesh, face_lab == target)
+
+
+def flip_faces(mesh: TriMesh) -> TriMesh:
+    """Reverse every face's orientation (normals point the other way)."""
+    return TriMesh(mesh.vertices, mesh.faces[:, ::-1])
+
+
+def compose(first: Repaired, second: Repaired) -> Repaired:
+    """Chain two repairs: `second` was applied to `first.mesh`."""
+    return Repaired(second.mesh, first.vertex_map[second.vertex_map],
+                    first.face_map[second.face_map])
+
+
+def clean_for_geodesics(mesh: TriMesh, keep_vertex: int | None = None) -> Repaired:
+    """The standard repair chain for CT-derived meshes: weld duplicate vertices, drop
+    degenerate and duplicate faces, keep one component (the one holding `keep_vertex`,
+    else the largest). Raises MeshError if what remains is still not a manifold surface."""
+    if not np.isfinite(mesh.vertices).all():
+        bad = np.flatnonzero(~np.isfinite(mesh.vertices).all(axis=1))
+        raise MeshError(f"{bad.size} vertices have NaN or infinite coordinates "
+                        f"(vertices {_first(bad)}); fix or delete them in the source mesh.")
+    r = weld_vertices(mesh)
+    r = compose(r, drop_degenerate_faces(r.mesh))
+    kv = None
+    if keep_vertex is not None:
+        hit = np.flatnonzero(r.vertex_map == keep_vertex)
+        if hit.size == 0:
+            raise MeshError(f"Vertex {keep_vertex} was removed by the repair; pick another.")
+        kv = int(hit[0])
+    r = compose(r, keep_component(r.mesh, kv))
+    require_clean(r.mesh)
+    return r
+
+
+# ================================================================== neighbourhoods
+def ring_levels(mesh: TriMesh, k: int, seeds: np.ndarray | None = None) -> sp.csr_matrix:
+    """k-ring neighbourhoods as a sparse matrix.
+
+    Returns (S, V) CSR int8 where entry (s, v) = r + 1 if vertex v is exactly r edges from
+    seed s (r = 0..k), absent otherwise. seeds: (S,) vertex indices, default all vertices.
+    """
+    n = mesh.n_vertices
+    seeds = np.arange(n) if seeds is None else np.asarray(seeds, dtype=np.int64).ravel()
+    s = seeds.size
+    adj = mesh.adjacency.astype(np.int8)
+    reached = sp.csr_matrix((np.ones(s, dtype=np.int8), (np.arange(s), seeds)), shape=(s, n))
+    levels = reached.copy()
+    frontier = reached
+    for r in range(1, k + 1):
+        grown = (frontier @ adj).astype(bool).astype(np.int8)
+        new = grown - grown.multiply(reached.astype(bool))
+        new.eliminate_zeros()
+        if new.nnz == 0:
+            break
+        reached = reached + new
+        levels = levels + new * np.int8(r + 1)
+        frontier = new
+    levels = levels.tocsr()
+    levels.sort_indices()
+    return levels

@@ -1,0 +1,78 @@
+"""Discrete differential operators on triangle meshes (piecewise-linear finite elements).
+
+Sign convention: `cotan_laplacian` returns the positive semi-definite stiffness matrix
+L with (L u)_i = 1/2 sum_j (cot a_ij + cot b_ij) (u_i - u_j), so u^T L u = integral |grad u|^2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .mesh import NEXT, PREV, TriMesh
+
+#: Default cap on |cot| (an angle of about 0.01 degrees): slivers from marching cubes would
+#: otherwise put weights of 1e5 and more into the Laplacian.
+MAX_COT = 5e3
+
+
+def corner_cotangents(mesh: TriMesh, max_cot: float | None = MAX_COT) -> np.ndarray:
+    """(F, 3) cotangent of the angle at each corner, clamped to [-max_cot, max_cot];
+    zero for zero-area faces."""
+    p = mesh.vertices[mesh.faces]
+    u = p[:, NEXT] - p
+    w = p[:, PREV] - p
+    dot = np.einsum("fkc,fkc->fk", u, w)
+    twice_area = 2.0 * mesh.face_areas[:, None]
+    cot = np.divide(dot, twice_area, out=np.zeros_like(dot), where=twice_area > 0)
+    if max_cot is not None:
+        np.clip(cot, -max_cot, max_cot, out=cot)
+    return cot
+
+
+def cotan_laplacian(mesh: TriMesh, max_cot: float | None = MAX_COT) -> sp.csr_matrix:
+    """(V, V) symmetric positive semi-definite cotangent Laplacian (stiffness), CSR."""
+    f = mesh.faces
+    w = 0.5 * corner_cotangents(mesh, max_cot)  # weight of the edge opposite each corner
+    i, j = f[:, NEXT].ravel(), f[:, PREV].ravel()
+    w = w.ravel()
+    n = mesh.n_vertices
+    off = sp.coo_matrix((-w, (i, j)), shape=(n, n))
+    off = off + off.T
+    diag = -np.asarray(off.sum(axis=1)).ravel()
+    return (off + sp.diags(diag)).tocsr()
+
+
+def mass_matrix(mesh: TriMesh) -> sp.dia_matrix:
+    """(V, V) lumped (barycentric) mass matrix, mm^2."""
+    return sp.diags(mesh.vertex_areas)
+
+
+def barycentric_gradients(mesh: TriMesh) -> np.ndarray:
+    """(F, 3, 3): gradient (a 3-vector in the face plane, 1/mm) of each corner's hat
+    function; zero on zero-area faces. grad lambda_i = (N x e_i) / (2 A)."""
+    e = mesh.corner_edge_vectors
+    c = mesh.face_cross  # N * 2A
+    twice_area_sq = np.einsum("fc,fc->f", c, c)  # (2A)^2
+    g = np.cross(c[:, None, :], e)  # (N x e_i) * 2A
+    scale = np.divide(1.0, twice_area_sq, out=np.zeros_like(twice_area_sq),
+                      where=twice_area_sq > 0)
+    return g * scale[:, None, None]
+
+
+def face_gradient(mesh: TriMesh, u: np.ndarray, grads: np.ndarray | None = None) -> np.ndarray:
+    """(F, 3) gradient of the piecewise-linear function u (V,) on each face."""
+    g = barycentric_gradients(mesh) if grads is None else grads
+    return np.einsum("fk,fkc->fc", u[mesh.faces], g)
+
+
+def integrated_divergence(mesh: TriMesh, x: np.ndarray,
+                          grads: np.ndarray | None = None) -> np.ndarray:
+    """(V,) sum over faces of A_f grad(lambda_i) . X_f for a face vector field X (F, 3).
+
+    This is the right-hand side of the least-squares Poisson problem L phi = G^T A X
+    (Crane et al. 2013, the negative of their integrated divergence).
+    """
+    g = barycentric_gradients(mesh) if grads is None else grads
+    per_corner = np.einsum("fkc,fc->fk", g, x) * mesh.face_areas[:, None]
+    return np.bincount(mesh.faces.ravel(), per_corner.ravel(), mesh.n_vertices)

@@ -1,0 +1,200 @@
+import numpy as np
+import pytest
+
+from cfr_addon.engine.mesh import (
+    MeshError,
+    SurfacePoints,
+    TriMesh,
+    check_mesh,
+    clean_for_geodesics,
+    drop_degenerate_faces,
+    flip_faces,
+    keep_component,
+    ring_levels,
+    submesh,
+    weld_vertices,
+)
+from cfr_addon.engine.shapes import grid_patch, icosphere, punch_holes, subdivide_midpoint
+
+
+def test_construction_rejects_bad_shapes_and_indices():
+    with pytest.raises(MeshError, match="shape"):
+        TriMesh(np.zeros((3, 2)), [[0, 1, 2]])
+    with pytest.raises(MeshError, match="triangulate"):
+        TriMesh(np.zeros((4, 3)), [[0, 1, 2, 3]])
+    with pytest.raises(MeshError, match="only 3 vertices"):
+        TriMesh(np.zeros((3, 3)), [[0, 1, 3]])
+    with pytest.raises(MeshError, match="only 3 vertices"):
+        TriMesh(np.zeros((3, 3)), [[0, -1, 2]])
+
+
+def test_arrays_are_copied_and_read_only():
+    v = np.eye(3)
+    m = TriMesh(v, [[0, 1, 2]])
+    v[0, 0] = 5.0
+    assert m.vertices[0, 0] == 1.0
+    with pytest.raises(ValueError):
+        m.vertices[0, 0] = 2.0
+
+
+def test_clean_sphere_passes_every_check():
+    m = icosphere(2)
+    rep = check_mesh(m)
+    assert rep.ok and not rep.issues
+    assert m.n_components == 1 and m.boundary_loops == []
+    assert np.isclose(m.face_areas.sum(), 4 * np.pi, rtol=0.02)
+    # outward normals on the sphere
+    assert np.all(np.einsum("ij,ij->i", m.vertex_normals, m.vertices) > 0.99)
+
+
+def test_nan_coordinates_are_reported_with_the_vertex():
+    m = icosphere(1)
+    v = m.vertices.copy()
+    v[7] = np.nan
+    rep = check_mesh(m.with_vertices(v))
+    assert not rep.ok
+    assert rep["nonfinite"].indices.tolist() == [7]
+    assert "NaN" in rep["nonfinite"].message
+
+
+def test_degenerate_and_duplicate_faces():
+    m = grid_patch(4, 4)
+    f = np.vstack([m.faces, m.faces[3], [[0, 0, 1]], [[0, 1, 2]]])  # dup, repeated, collinear
+    bad = TriMesh(m.vertices, f)
+    rep = check_mesh(bad)
+    assert set(rep["degenerate_faces"].indices) == {len(f) - 2, len(f) - 1}
+    assert rep["duplicate_faces"].indices.tolist() == [len(m.faces)]
+    fixed = drop_degenerate_faces(bad)
+    assert fixed.mesh.n_faces == m.n_faces
+    assert np.array_equal(fixed.mesh.vertices, m.vertices[fixed.vertex_map])
+    assert np.array_equal(fixed.face_map, np.arange(m.n_faces))
+
+
+def test_nonmanifold_edge_and_vertex():
+    m = grid_patch(3, 3)
+    v = np.vstack([m.vertices, [[0.5, 0.5, 1.0]]])
+    e = m.edges[np.flatnonzero(m.edge_face_count == 2)[0]]  # a fin on an interior edge
+    f = np.vstack([m.faces, [[e[0], e[1], 9]]])
+    rep = check_mesh(TriMesh(v, f))
+    assert "nonmanifold_edges" in rep.codes()
+    # bowtie: two triangles sharing only vertex 0
+    bow = TriMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]]),
+                  [[0, 1, 2], [0, 3, 4]])
+    rep = check_mesh(bow)
+    assert rep["nonmanifold_vertices"].indices.tolist() == [0]
+    with pytest.raises(MeshError, match="non-manifold"):
+        _ = bow.boundary_loops
+
+
+def test_inconsistent_orientation_is_found():
+    m = grid_patch(4, 4)
+    f = m.faces.copy()
+    f[5] = f[5, ::-1]
+    rep = check_mesh(TriMesh(m.vertices, f))
+    assert "inconsistent_orientation" in rep.codes()
+    assert rep["inconsistent_orientation"].indices.size == 3  # the flipped face's edges
+    assert check_mesh(flip_faces(m)).ok
+
+
+def test_unreferenced_vertices_do_not_block():
+    m = grid_patch(3, 3)
+    extra = TriMesh(np.vstack([m.vertices, [[9, 9, 9]]]), m.faces)
+    rep = check_mesh(extra)
+    assert rep.ok and rep["unreferenced_vertices"].indices.tolist() == [9]
+
+
+def test_components_and_keep_component():
+    a = icosphere(1)
+    b = icosphere(2).with_vertices(icosphere(2).vertices + [5, 0, 0])
+    both = TriMesh(np.vstack([a.vertices, b.vertices]),
+                   np.vstack([a.faces, b.faces + a.n_vertices]))
+    assert both.n_components == 2
+    assert "several_components" in check_mesh(both).codes()
+    big = keep_component(both)
+    assert big.mesh.n_vertices == b.n_vertices
+    assert np.array_equal(both.vertices[big.vertex_map], big.mesh.vertices)
+    small = keep_component(both, vertex=3)
+    assert small.mesh.n_vertices == a.n_vertices
+
+
+def test_weld_merges_split_seam_and_maps_back():
+    m = grid_patch(5, 5)
+    # split the mesh along x = 0.5 by duplicating the seam vertices for the right half
+    v = m.vertices
+    seam = np.flatnonzero(np.isclose(v[:, 0], 0.5))
+    copy_idx = {int(s): m.n_vertices + k for k, s in enumerate(seam)}
+    f = m.faces.copy()
+    right = v[f].mean(axis=1)[:, 0] > 0.5
+    for s, c in copy_idx.items():
+        f[right] = np.where(f[right] == s, c, f[right])
+    split = TriMesh(np.vstack([v, v[seam] + 1e-9]), f)
+    assert len(split.boundary_loops) == 2
+    w = weld_vertices(split)
+    assert w.mesh.n_vertices == m.n_vertices
+    assert len(w.mesh.boundary_loops) == 1
+    assert np.allclose(split.vertices[w.vertex_map], w.mesh.vertices)
+
+
+def test_boundary_loops_ordered_outer_first():
+    m = punch_holes(grid_patch(30, 30, (1.0, 1.0)), np.array([[0.3, 0.3, 0], [0.7, 0.6, 0]]),
+                    np.array([0.08, 0.12]))
+    loops = m.boundary_loops
+    assert len(loops) == 3
+    assert np.isclose(m.loop_length(loops[0]), 4.0)
+    # consecutive loop vertices are joined by mesh edges
+    e = {tuple(x) for x in m.edges.tolist()}
+    for lp in loops:
+        for a, b in zip(lp, np.roll(lp, -1), strict=True):
+            assert (min(a, b), max(a, b)) in e
+    # the outer loop runs counter-clockwise (surface on its left, normal +z)
+    p = m.vertices[loops[0]]
+    signed = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+    assert signed > 0
+    assert len(m.holes) == 2 and m.outer_boundary is loops[0]
+
+
+def test_ring_levels_match_breadth_first_search():
+    m = icosphere(2)
+    seeds = np.array([0, 17, 100])
+    lv = ring_levels(m, 2, seeds).toarray()
+    adj = m.adjacency.toarray()
+    for row, s in enumerate(seeds):
+        one = np.flatnonzero(adj[s])
+        two = np.setdiff1d(np.flatnonzero(adj[one].any(0)), np.r_[one, s])
+        assert lv[row, s] == 1
+        assert set(np.flatnonzero(lv[row] == 2)) == set(one)
+        assert set(np.flatnonzero(lv[row] == 3)) == set(two)
+        assert np.count_nonzero(lv[row]) == 1 + one.size + two.size
+
+
+def test_subdivision_and_submesh_maps():
+    m = grid_patch(4, 4)
+    s = subdivide_midpoint(m)
+    assert s.n_faces == 4 * m.n_faces and check_mesh(s).ok
+    assert np.isclose(s.total_area, m.total_area)
+    r = submesh(m, m.vertices[m.faces].mean(1)[:, 0] < 0.5)
+    assert np.array_equal(r.mesh.faces, np.searchsorted(r.vertex_map, m.faces[r.face_map]))
+
+
+def test_surface_points_and_nearest_vertex():
+    m = grid_patch(3, 3, (2.0, 2.0))
+    pts = SurfacePoints([0, 1], [[0.8, 0.1, 0.1], [1 / 3, 1 / 3, 1 / 3]])
+    xyz = pts.xyz(m)
+    assert np.allclose(xyz[0], 0.8 * m.vertices[m.faces[0, 0]] + 0.1 * m.vertices[m.faces[0, 1]]
+                       + 0.1 * m.vertices[m.faces[0, 2]])
+    assert pts.nearest_vertex(m)[0] == m.faces[0, 0]
+    vp = SurfacePoints.at_vertices(m, [4, 8])
+    assert np.allclose(vp.xyz(m), m.vertices[[4, 8]])
+    assert np.allclose(pts.interpolate(m, m.vertices[:, 0]), xyz[:, 0])
+
+
+def test_clean_for_geodesics_chain():
+    m = icosphere(2)
+    noisy = TriMesh(np.vstack([m.vertices, m.vertices[:3] + [10, 0, 0]]),
+                    np.vstack([m.faces, [[m.n_vertices, m.n_vertices + 1, m.n_vertices + 2]],
+                               m.faces[:2]]))
+    r = clean_for_geodesics(noisy)
+    assert r.mesh.n_faces == m.n_faces and check_mesh(r.mesh).ok
+    bad = m.with_vertices(np.where(np.arange(m.n_vertices)[:, None] == 4, np.nan, m.vertices))
+    with pytest.raises(MeshError, match="NaN"):
+        clean_for_geodesics(bad)
