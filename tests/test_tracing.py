@@ -28,7 +28,7 @@ def check_paths(mesh, paths, field, starts, min_dist, tol):
     src = field.sources.xyz(mesh)[0]
     far = d0 > min_dist
     assert far.sum() >= 0.5 * len(paths)
-    for p, d in zip(paths, d0, strict=True):
+    for p in paths:
         assert p.fallback_edges == 0
         assert np.allclose(p.xyz[-1], src)
         # descends; only where the exact field dips between the vertices of a hole's rim

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg import solve_banded
 from scipy.sparse.csgraph import dijkstra
 
 from .chains import order_chains
@@ -155,8 +156,10 @@ class PathTracer:
         self._tree: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ public
-    def trace(self, starts: SurfacePoints, max_steps: int | None = None) -> list[GeodesicPath]:
-        """Paths from each start point (K,) down to the source."""
+    def trace(self, starts: SurfacePoints, max_steps: int | None = None,
+              straighten: bool = True) -> list[GeodesicPath]:
+        """Paths from each start point (K,) down to the source; with `straighten`, each is
+        then pulled taut within the strip of faces it crosses (`straighten_paths`)."""
         mesh = self.mesh
         k = len(starts)
         if max_steps is None:
@@ -218,7 +221,8 @@ class PathTracer:
         rec_xyz.append(self.source_xyz[end_src])
         rec_face.append(self._finish_face(face, vert, end_src))
 
-        return self._assemble(k, rec_pid, rec_xyz, rec_face, fallback, starts.face)
+        paths = self._assemble(k, rec_pid, rec_xyz, rec_face, fallback, starts.face)
+        return straighten_paths(mesh, paths, self.phi) if straighten else paths
 
     # --------------------------------------------------------------- stepping
     def _phi_at(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
@@ -575,6 +579,134 @@ class PathTracer:
             length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
             paths.append(GeodesicPath(p, dist, fs, length, int(fallback[j])))
         return paths
+
+
+def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
+                     iterations: int = 40) -> list[GeodesicPath]:
+    """Pull each path taut inside the strip of faces it crosses.
+
+    A descended path crosses a sequence of edges; the shortest polyline through the same
+    edges (each crossing free to slide along its edge, vertices on the path held fixed) is a
+    convex problem in the crossing parameters t in [0, 1]. It is solved by projected Newton
+    steps with one tridiagonal solve for all paths at once (scipy.linalg.solve_banded) and a
+    per-path backtracking line search. Descent alone leaves paths up to a few percent too
+    long where the field is poor (behind holes, near the boundary); this removes most of it.
+    Segment lengths are smoothed as sqrt(|d|^2 + eps^2), eps = 1e-4 mean edge lengths.
+    """
+    if not paths:
+        return paths
+    f = mesh.faces
+    sizes = np.array([len(p.xyz) for p in paths])
+    xyz = np.concatenate([p.xyz for p in paths])
+    pid = np.repeat(np.arange(len(paths)), sizes)
+    start = np.cumsum(sizes) - sizes
+    # segment faces before/after every point (-1 at path ends)
+    seg = np.concatenate([p.faces for p in paths])
+    seg_start = np.cumsum(sizes - 1) - (sizes - 1)
+    local = np.arange(xyz.shape[0]) - start[pid]
+    before = np.full(len(xyz), -1, dtype=np.int64)
+    after = np.full(len(xyz), -1, dtype=np.int64)
+    inner = (local > 0) & (local < sizes[pid] - 1)
+    idx = np.flatnonzero(inner)
+    before[idx] = seg[seg_start[pid[idx]] + local[idx] - 1]
+    after[idx] = seg[seg_start[pid[idx]] + local[idx]]
+    # a point is free to slide when it lies on the edge shared by the faces around it
+    free = inner & (before != after)
+    fi = np.flatnonzero(free)
+    fb, fa = f[before[fi]], f[after[fi]]
+    match = fb[:, :, None] == fa[:, None, :]
+    shared = match.any(axis=2)
+    ok = shared.sum(axis=1) == 2
+    a_v = np.where(ok, fb[np.arange(fi.size), np.argmax(shared, axis=1)], 0)
+    b_v = np.where(ok, fb[np.arange(fi.size), 2 - np.argmax(shared[:, ::-1], axis=1)], 0)
+    a = mesh.vertices[a_v]
+    e = mesh.vertices[b_v] - a
+    ee = np.einsum("kc,kc->k", e, e)
+    t = np.einsum("kc,kc->k", xyz[fi] - a, e) / np.where(ee > 0, ee, 1.0)
+    at_vertex = (t <= 1e-7) | (t >= 1 - 1e-7)
+    ok &= ~at_vertex & (ee > 0)  # vertices on the path stay where they are
+    fi, a, e, t = fi[ok], a[ok], e[ok], t[ok]
+    if fi.size == 0:
+        return paths
+
+    n = len(xyz)
+    var_of = np.full(n, -1, dtype=np.int64)
+    var_of[fi] = np.arange(fi.size)
+    segv = pid[1:] == pid[:-1]  # segment k joins points k and k+1
+    eps2 = (1e-4 * mesh.mean_edge_length) ** 2
+    n_paths = len(paths)
+
+    def positions(tv: np.ndarray) -> np.ndarray:
+        p = xyz.copy()
+        p[fi] = a + tv[:, None] * e
+        return p
+
+    def lengths(p: np.ndarray) -> np.ndarray:
+        d = p[1:] - p[:-1]
+        seg_len = np.sqrt(np.einsum("kc,kc->k", d, d) + eps2) * segv
+        return np.bincount(pid[1:], seg_len, n_paths)
+
+    pos = positions(t)
+    cur = lengths(pos)
+    for _ in range(iterations):  # Newton iterations, each over all paths at once
+        d = pos[1:] - pos[:-1]
+        ln = np.sqrt(np.einsum("kc,kc->k", d, d) + eps2)
+        u = d / ln[:, None] * segv[:, None]
+        gp = np.zeros_like(pos)
+        gp[1:] += u
+        gp[:-1] -= u
+        g = np.einsum("kc,kc->k", gp[fi], e)
+
+        def quad(x, y, k, d=d, ln=ln):
+            """x^T B_k y, B_k = (I - d d^T / l^2) / l the Hessian of segment k's length."""
+            dx = np.einsum("kc,kc->k", x, d[k])
+            dy = np.einsum("kc,kc->k", y, d[k])
+            return (np.einsum("kc,kc->k", x, y) - dx * dy / ln[k] ** 2) / ln[k] * segv[k]
+        has_prev = fi > 0
+        has_next = fi < n - 1
+        diag = np.zeros(fi.size)
+        kp = np.flatnonzero(has_prev)
+        diag[kp] += quad(e[kp], e[kp], fi[kp] - 1)
+        kn = np.flatnonzero(has_next)
+        diag[kn] += quad(e[kn], e[kn], fi[kn])
+        # coupling with the next point when it is a variable too (same path)
+        nxt = np.where(has_next, var_of[np.minimum(fi + 1, n - 1)], -1)
+        off = np.zeros(fi.size)
+        c = np.flatnonzero(nxt >= 0)
+        off[c] = -quad(e[c], e[nxt[c]], fi[c])
+        active = ((t <= 0) & (g > 0)) | ((t >= 1) & (g < 0))
+        diag = np.where(active, 1.0, diag + 1e-12 * ee[ok] / mesh.mean_edge_length)
+        rhs = np.where(active, 0.0, -g)
+        off_ok = off * ~active * ~active[np.maximum(nxt, 0)] * (nxt >= 0)
+        ab = np.zeros((3, fi.size))
+        ab[0, 1:] = off_ok[:-1]  # upper diagonal: (k, k+1)
+        ab[1] = diag
+        ab[2, :-1] = off_ok[:-1]  # lower diagonal: (k+1, k)
+        step = solve_banded((1, 1), ab, rhs)
+        best_t, best_len = t, cur
+        for alpha in (1.0, 0.5, 0.25, 0.125):  # per-path backtracking
+            tt = np.clip(t + alpha * step, 0.0, 1.0)
+            ll = lengths(positions(tt))
+            better = ll < best_len - 1e-13 * np.maximum(best_len, 1.0)
+            take = better[pid[fi]]
+            best_t = np.where(take, tt, best_t)
+            best_len = np.where(better, ll, best_len)
+        gain = cur - best_len
+        t, cur = best_t, best_len
+        pos = positions(t)
+        if gain.max() <= 1e-10 * max(float(cur.max()), 1.0):
+            break
+
+    out = []
+    for j, p in enumerate(paths):  # one iteration per path
+        q = pos[start[j]: start[j] + sizes[j]]
+        faces = p.faces
+        bary = barycentric_coordinates(mesh, np.r_[faces[0], faces], q)
+        dist = np.einsum("kj,kj->k", bary, phi[f[np.r_[faces[0], faces]]])
+        dist[-1] = 0.0
+        length = float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+        out.append(GeodesicPath(q, dist, faces, length, p.fallback_edges))
+    return out
 
 
 def trace_paths(mesh: TriMesh, field: DistanceField, starts: SurfacePoints) -> list[GeodesicPath]:
