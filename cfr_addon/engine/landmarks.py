@@ -13,7 +13,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geodesic import HeatGeodesics
-from .mesh import MeshError, Repaired, SurfacePoints, TriMesh, keep_component, submesh
+from .mesh import (
+    MeshError,
+    Repaired,
+    SurfacePoints,
+    TriMesh,
+    clean_for_geodesics,
+    compose,
+    keep_component,
+    submesh,
+)
 from .proximity import closest_points
 from .tracing import iso_lines
 
@@ -214,3 +223,68 @@ def _piece_holding(mesh: TriMesh, keep: np.ndarray, nose_tip: SurfacePoints) -> 
     if not out.mesh.boundary_loops:
         raise MeshError("The cropped face has no boundary; use a smaller crop radius.")
     return out
+
+
+@dataclass(frozen=True)
+class FaceSetup:
+    """A face ready for geodesic work.
+
+    mesh: the cleaned (and, for a whole head, cropped) open face; vertex_map (V,) index of
+    each of its vertices in the input mesh; frame; nose_tip: SurfacePoints (1,) on `mesh`;
+    mid_brow: (3,) mm; cropped: whether the input was cut down to its face.
+    """
+
+    mesh: TriMesh
+    vertex_map: np.ndarray
+    frame: Frame
+    nose_tip: SurfacePoints
+    mid_brow: np.ndarray
+    cropped: bool
+
+
+#: Default crop radius for whole heads, as a fraction of the head's lateral extent
+#: (about 100 mm from the nose tip on an adult head: ear to ear, brow to under the chin).
+CROP_FRACTION = 0.65
+
+
+def prepare_face(mesh: TriMesh, frame: Frame | None = None,
+                 nose_tip: int | np.ndarray | None = None,
+                 mid_brow: np.ndarray | None = None,
+                 crop_radius: float | None = None) -> FaceSetup:
+    """Clean a face or head mesh and find its landmarks.
+
+    Repairs (weld, drop degenerate faces, keep the piece holding the nose tip), crops a
+    whole head (no boundary, or much of it facing backwards) to the face within
+    `crop_radius` mm of the nose tip (default CROP_FRACTION of the lateral extent), and
+    finds the nose tip and mid-brow unless given (vertex index of the input mesh or xyz).
+    """
+    frame = Frame.blender_front() if frame is None else frame
+    if isinstance(nose_tip, (int, np.integer)):
+        if not 0 <= int(nose_tip) < mesh.n_vertices:
+            raise ValueError(f"nose tip vertex {nose_tip} is out of range")
+        tip_xyz = mesh.vertices[int(nose_tip)]
+    else:
+        tip_xyz = None if nose_tip is None else np.asarray(nose_tip, dtype=np.float64)
+    keep = None
+    if tip_xyz is not None:
+        keep = int(np.argmin(np.linalg.norm(mesh.vertices - tip_xyz, axis=1)))
+    rep = clean_for_geodesics(mesh, keep_vertex=keep)
+    m = rep.mesh
+    tip = as_source(m, tip_xyz) if tip_xyz is not None else as_source(m, find_nose_tip(m, frame))
+
+    is_head = not m.boundary_loops or backward_area_fraction(m, frame) > 0.1
+    if is_head:
+        width = np.ptp(m.vertices @ frame.right)
+        radius = CROP_FRACTION * width if crop_radius is None else crop_radius
+        cut = crop_by_radius(m, tip, radius)
+        tip_xyz_now = tip.xyz(m)[0]
+        rep = compose(rep, cut)
+        m = rep.mesh
+        tip = as_source(m, tip_xyz_now)
+    elif crop_radius is not None:
+        rep = compose(rep, crop_by_radius(m, tip, crop_radius))
+        tip_xyz_now = tip.xyz(m)[0]
+        m = rep.mesh
+        tip = as_source(m, tip_xyz_now)
+    brow = find_mid_brow(m, tip, frame) if mid_brow is None else np.asarray(mid_brow, float)
+    return FaceSetup(m, rep.vertex_map, frame, tip, brow, bool(is_head or crop_radius))

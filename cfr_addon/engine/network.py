@@ -102,10 +102,11 @@ def _sample_paths(mesh: TriMesh, paths: list[GeodesicPath], radii: np.ndarray):
 
 def tangent_basis(mesh: TriMesh, source: SurfacePoints, toward: np.ndarray,
                   radius: float | None = None) -> np.ndarray:
-    """(3, 3) rows e1, e2, n at the source: n the outward normal averaged over `radius`
-    (default 3 mean edge lengths), e1 the direction to `toward` projected into the tangent
-    plane, e2 = n x e1 (counter-clockwise seen from outside)."""
-    r = 3.0 * mesh.mean_edge_length if radius is None else radius
+    """(3, 3) rows e1, e2, n at the source: n the outward normal averaged over `radius` mm
+    (default: 5 mean edge lengths, so that CT stair-steps average out), e1 the direction to
+    `toward` projected into the tangent plane, e2 = n x e1 (counter-clockwise seen from
+    outside)."""
+    r = 5.0 * mesh.mean_edge_length if radius is None else radius
     n = tangent_normal(mesh, source, r)
     d = np.asarray(toward, dtype=np.float64) - source.xyz(mesh)[0]
     e1 = d - (d @ n) * n
@@ -115,10 +116,28 @@ def tangent_basis(mesh: TriMesh, source: SurfacePoints, toward: np.ndarray,
     return np.stack([e1, np.cross(n, e1), n])
 
 
+def winding_number(xy: np.ndarray) -> int:
+    """Turns (signed) of the closed polygon xy (K, 2) around the origin."""
+    ang = np.arctan2(xy[:, 1], xy[:, 0])
+    step = np.angle(np.exp(1j * (np.roll(ang, -1) - ang)))
+    return round(step.sum() / (2 * np.pi))
+
+
+def surrounding_pieces(pieces: list[IsoLine], origin: np.ndarray, basis: np.ndarray
+                       ) -> list[IsoLine]:
+    """The pieces of an iso-geodesic that go around the source: closed loops that wind
+    around it in the tangent plane, and open pieces (cut by holes). Loops that do not (the
+    lining of a nostril, an ear) are dropped. Falls back to the longest piece."""
+    keep = [p for p in pieces
+            if not p.closed or winding_number((p.xyz - origin) @ basis[:2].T) != 0]
+    return keep or pieces[:1]
+
+
 def _ray_cuts(mesh: TriMesh, pieces: list[IsoLine], origin: np.ndarray, basis: np.ndarray,
               angles: np.ndarray) -> SurfacePoints:
     """Where rays from the origin at `angles` in the tangent plane first cut the projected
     iso-geodesic, mapped back onto the iso-geodesic on the surface."""
+    pieces = surrounding_pieces(pieces, origin, basis)
     a3, b3, fa = [], [], []
     for p in pieces:  # a few pieces
         x = p.xyz
