@@ -54,6 +54,25 @@ class Sampling:
     def shape(self) -> tuple[int, int]:
         return self.xyz.shape[:2]
 
+    def polylines(self) -> list[np.ndarray]:
+        """The sampling as lines for display: each row (source outward) and each column
+        (a ring through the rows, closed), (K, 3) mm each."""
+        rows = list(self.xyz)
+        cols = [np.vstack([c, c[:1]]) for c in self.xyz.transpose(1, 0, 2)]
+        return rows + cols
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: points (mm), layout, radii, per-path lengths."""
+        return {
+            "shape": list(self.shape),
+            "d_min_mm": self.d_min,
+            "radii_mm": self.radii.tolist(),
+            "points_mm": np.round(self.xyz, 6).tolist(),
+            "nearest_vertex": self.vertex.tolist(),
+            "path_lengths_mm": [p.length for p in self.paths],
+            "fallback_edges": int(sum(p.fallback_edges for p in self.paths)),
+        }
+
 
 @dataclass(frozen=True)
 class GeodesicNetwork(Sampling):
