@@ -1,0 +1,161 @@
+"""The six facial regions of the evaluation paper (Figure 4): forehead, eyes, nose, mouth,
+cheeks, chin.
+
+Automatic labels come from geodesic polar coordinates around the nose tip: the angle
+theta of the geodesic from the tip (0 toward the mid-brow point, counter-clockwise as a
+viewer facing the subject sees it, as in `network`) and the geodesic radius rho in units of
+the face's own size S = geodesic distance from the nose tip to the mid-brow point (about
+55-65 mm on adults). The layout below was set by looking at labelled real and synthetic
+faces (docs/regions.md and its pictures). User labels (Blender's CFR_* vertex groups) can
+replace them per vertex.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geodesic import DistanceField
+from .mesh import SurfacePoints, TriMesh
+from .tracing import GeodesicPath, PathTracer
+
+REGIONS = ("forehead", "eyes", "nose", "mouth", "cheeks", "chin")
+FOREHEAD, EYES, NOSE, MOUTH, CHEEKS, CHIN = range(6)
+UNLABELLED = -1
+
+#: Display colours of the evaluation paper's Figure 4 (sRGB 0-1): forehead pink, eyes cyan,
+#: nose white, mouth blue, cheeks dark blue, chin wine.
+REGION_COLORS = np.array([
+    [1.00, 0.55, 0.75],  # forehead: pink
+    [0.00, 0.85, 0.90],  # eyes: cyan
+    [1.00, 1.00, 1.00],  # nose: white
+    [0.15, 0.35, 1.00],  # mouth: blue
+    [0.05, 0.05, 0.45],  # cheeks: dark blue
+    [0.50, 0.05, 0.20],  # chin: wine
+])
+
+
+@dataclass(frozen=True)
+class RegionLayout:
+    """Region boundaries in geodesic polar coordinates (angles in degrees, |theta| so the
+    layout is left-right symmetric; radii in units of S, the tip-to-mid-brow distance).
+
+    Rules, first match wins: nose, eyes, forehead, mouth, chin, else cheeks.
+    """
+
+    nose_radius: float = 0.42          # around the tip (alae, columella, tip)
+    nose_bridge_width: float = 0.16    # the bridge runs up toward the mid-brow point, this
+    nose_bridge_radius: float = 0.85   # half-wide (x S), until just below the nasion
+    eyes_angle: tuple[float, float] = (18.0, 75.0)
+    eyes_radius: tuple[float, float] = (0.55, 1.15)
+    forehead_radius: float = 0.85      # from the nasion up, within the forehead angle
+    forehead_angle: float = 70.0
+    mouth_angle: float = 55.0          # measured from straight down (theta = 180)
+    mouth_radius: tuple[float, float] = (0.3, 0.95)
+    chin_angle: float = 45.0           # from straight down
+    chin_radius: float = 0.95
+
+    def label(self, theta_deg: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """(N,) region index for polar coordinates theta (N,) degrees and rho (N,)."""
+        a = np.abs(np.angle(np.exp(1j * np.radians(theta_deg)), deg=True))  # 0..180
+        down = 180.0 - a
+        out = np.full(a.shape, CHEEKS, dtype=np.int64)
+        rules = [
+            (CHIN, (down <= self.chin_angle) & (rho >= self.chin_radius)),
+            (MOUTH, (down <= self.mouth_angle) & (rho >= self.mouth_radius[0])
+             & (rho < self.mouth_radius[1])),
+            (FOREHEAD, (a <= self.forehead_angle) & (rho >= self.forehead_radius)),
+            (EYES, (a >= self.eyes_angle[0]) & (a <= self.eyes_angle[1])
+             & (rho >= self.eyes_radius[0]) & (rho < self.eyes_radius[1])),
+            (NOSE, (rho < self.nose_radius)
+             | ((a < 90) & (rho * np.sin(np.radians(a)) <= self.nose_bridge_width)
+                & (rho < self.nose_bridge_radius))),
+        ]
+        for region, mask in rules:  # later rules take precedence
+            out[mask] = region
+        return out
+
+
+def network_regions(angles: np.ndarray, radii: np.ndarray, scale: float,
+                    layout: RegionLayout | None = None) -> np.ndarray:
+    """(m, n) labels of network vertices from the geodesics' angles (m,) radians and the
+    iso-geodesics' radii (n,) mm; scale = tip-to-mid-brow geodesic distance, mm."""
+    layout = RegionLayout() if layout is None else layout
+    th, r = np.meshgrid(np.degrees(angles), np.asarray(radii) / scale, indexing="ij")
+    return layout.label(th, r)
+
+
+def path_angle(paths: list[GeodesicPath], origin: np.ndarray, basis: np.ndarray,
+               radius: float) -> np.ndarray:
+    """(K,) angle (radians) at which each path leaves the source: the direction, in the
+    tangent plane (basis rows e1, e2, n), of its first point `radius` mm out."""
+    out = np.empty(len(paths))
+    for i, p in enumerate(paths):  # one iteration per path
+        k = np.flatnonzero(p.distance >= radius)
+        q = p.xyz[k[-1]] if k.size else p.xyz[0]
+        d = (q - origin) @ basis[:2].T
+        out[i] = np.arctan2(d[1], d[0])
+    return out
+
+
+def vertex_angles(mesh: TriMesh, field: DistanceField, basis: np.ndarray,
+                  n_rays: int = 120) -> np.ndarray:
+    """(V,) geodesic polar angle (degrees) of every mesh vertex, without tracing a path to
+    every vertex: paths are traced from `n_rays` points spread along the outer boundary, the
+    angle at which each leaves the source is measured, and each vertex takes the angle of
+    the two paths nearest to it, weighted by distance. NaN where the distance is infinite."""
+    loop = mesh.outer_boundary
+    start = loop[np.linspace(0, loop.size, min(n_rays, loop.size), endpoint=False).astype(int)]
+    paths = PathTracer(mesh, field).trace(SurfacePoints.at_vertices(mesh, start))
+    origin = field.sources.xyz(mesh)[0]
+    ang = path_angle(paths, origin, basis, 4.0 * mesh.mean_edge_length)
+    pts = np.vstack([p.xyz for p in paths])
+    owner = np.repeat(np.arange(len(paths)), [len(p.xyz) for p in paths])
+    k = min(24, len(pts))
+    d, i = cKDTree(pts).query(mesh.vertices, k=k)
+    d, i = d.reshape(-1, k), i.reshape(-1, k)
+    own = owner[i]
+    first, d1 = own[:, 0], d[:, 0]
+    other = own != first[:, None]
+    has = other.any(axis=1)
+    j = np.argmax(other, axis=1)
+    rows = np.arange(len(own))
+    second = np.where(has, own[rows, j], first)
+    d2 = np.where(has, d[rows, j], 1.0)
+    w = np.where(has, d2 / np.maximum(d1 + d2, 1e-300), 1.0)
+    theta = np.angle(w * np.exp(1j * ang[first]) + (1 - w) * np.exp(1j * ang[second]), deg=True)
+    theta[~np.isfinite(field.values)] = np.nan
+    return theta
+
+
+def vertex_regions(mesh: TriMesh, field: DistanceField, basis: np.ndarray, scale: float,
+                   layout: RegionLayout | None = None) -> np.ndarray:
+    """(V,) automatic labels of mesh vertices (UNLABELLED where the distance is infinite).
+    basis: the network's tangent frame at the nose tip; scale: tip-to-mid-brow distance."""
+    layout = RegionLayout() if layout is None else layout
+    theta = vertex_angles(mesh, field, basis)
+    lab = layout.label(np.nan_to_num(theta), field.values / scale)
+    lab[~np.isfinite(field.values)] = UNLABELLED
+    return lab
+
+
+def labels_from_weights(weights: np.ndarray, threshold: float = 0.0) -> np.ndarray:
+    """(V,) labels from per-region vertex-group weights (V, 6): the heaviest group where its
+    weight exceeds `threshold`, UNLABELLED elsewhere."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 2 or w.shape[1] != len(REGIONS):
+        raise ValueError(f"weights must be (V, {len(REGIONS)}) in the order {REGIONS}")
+    lab = np.argmax(w, axis=1)
+    lab[w.max(axis=1) <= threshold] = UNLABELLED
+    return lab
+
+
+def transfer_labels(vertex_labels: np.ndarray, nearest_vertex: np.ndarray,
+                    fallback: np.ndarray) -> np.ndarray:
+    """Labels of network vertices from per-mesh-vertex labels (V,): the label of the nearest
+    mesh vertex (network `vertex` array, any shape), `fallback` (same shape) where that
+    vertex is UNLABELLED, so every network vertex gets exactly one label."""
+    lab = np.asarray(vertex_labels)[nearest_vertex]
+    return np.where(lab == UNLABELLED, fallback, lab)
