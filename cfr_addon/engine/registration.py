@@ -1,0 +1,294 @@
+"""Bringing a mesh of any topology into correspondence with a template.
+
+- `procrustes`: least-squares rigid (optionally scaled) fit of paired points (Kabsch).
+- `rigid_icp`: point-to-plane ICP with trimmed, normal-compatible matches; true size kept
+  (face size follows skull size, so no scaling).
+- `nonrigid_icp`: the template deformed onto the target by optimal-step non-rigid ICP
+  (Amberg, Romdhani and Vetter 2007): an affine transform per template vertex, a stiffness
+  term on their differences across edges, data term to the closest target points, optional
+  landmarks; each step one sparse SPD solve. Matches on the target's boundary, far away or
+  with opposite normals are dropped, so holes and missing parts (a skull without mandible)
+  are bridged by stiffness instead of being pulled onto the cut.
+- `RegistrationQuality`: residual distances and the share of template vertices without a
+  close match; `ok` says whether the registration can be used.
+
+Written with scipy.sparse because the well-kept implementation (trimesh's nricp_amberg)
+has no match rejection at boundaries, which partial skulls need, and would add trimesh to
+the extension's bundle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .linsolve import SPDFactor
+from .mesh import TriMesh
+from .proximity import ClosestPoint
+
+
+@dataclass(frozen=True)
+class Rigid:
+    """x -> scale * R x + t, with R (3, 3) a rotation and t (3,) mm."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float = 1.0
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(x) @ self.rotation.T + self.translation
+
+    def then(self, other: Rigid) -> Rigid:
+        """This transform followed by `other`."""
+        return Rigid(other.rotation @ self.rotation,
+                     other.scale * self.translation @ other.rotation.T + other.translation,
+                     self.scale * other.scale)
+
+    @staticmethod
+    def identity() -> Rigid:
+        return Rigid(np.eye(3), np.zeros(3))
+
+
+def procrustes(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None,
+               scale: bool = False) -> Rigid:
+    """The rigid (or similarity, with `scale`) transform taking source points (K, 3) closest
+    to target points (K, 3) in the weighted least-squares sense (Kabsch / Umeyama)."""
+    s = np.asarray(source, dtype=np.float64)
+    t = np.asarray(target, dtype=np.float64)
+    if s.shape != t.shape or s.ndim != 2 or s.shape[1] != 3 or len(s) < 3:
+        raise ValueError("need at least 3 paired points, (K, 3) each")
+    w = np.ones(len(s)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    cs, ct = w @ s, w @ t
+    a, b = s - cs, t - ct
+    h = (a * w[:, None]).T @ b
+    u, sig, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    corr = np.diag([1.0, 1.0, d])
+    r = vt.T @ corr @ u.T
+    k = float((sig * np.diag(corr)).sum() / (w @ (a * a).sum(axis=1))) if scale else 1.0
+    return Rigid(r, ct - k * cs @ r.T, k)
+
+
+@dataclass(frozen=True)
+class RegistrationQuality:
+    """Residual distance from the registered vertices to the target (mm) and the share of
+    vertices that found no acceptable match (holes, missing parts, far off)."""
+
+    mean_mm: float
+    p95_mm: float
+    unmatched_share: float
+    max_mean_mm: float
+    max_unmatched: float
+
+    @property
+    def ok(self) -> bool:
+        return self.mean_mm <= self.max_mean_mm and self.unmatched_share <= self.max_unmatched
+
+    def describe(self) -> str:
+        state = "ok" if self.ok else "FAILED"
+        return (f"registration {state}: mean residual {self.mean_mm:.2f} mm, 95th percentile "
+                f"{self.p95_mm:.2f} mm, {100 * self.unmatched_share:.1f} % of the template "
+                "without a close match")
+
+
+class _Matcher:
+    """Closest target points for query points, with the rejection rules of both ICPs."""
+
+    def __init__(self, target: TriMesh, max_angle_deg: float):
+        self.target = target
+        self.query_tree = ClosestPoint(target)
+        self.cos_max = np.cos(np.radians(max_angle_deg))
+        bnd_face = np.zeros(target.n_faces, dtype=bool)
+        bnd_face[target.edge_faces[target.edge_face_count == 1, 0]] = True
+        self.boundary_face = bnd_face
+        self.boundary_vertex = target.boundary_vertex_mask
+
+    def match(self, points: np.ndarray, normals: np.ndarray, max_dist: float):
+        pts, dist = self.query_tree.query(points)
+        xyz = pts.xyz(self.target)
+        n_t = pts.interpolate(self.target, self.target.vertex_normals)
+        n_t /= np.maximum(np.linalg.norm(n_t, axis=1, keepdims=True), 1e-300)
+        ok = dist <= max_dist
+        ok &= np.einsum("nc,nc->n", normals, n_t) >= self.cos_max
+        # a match on the rim of a hole or of a cut-off part is where the target is missing
+        on_rim = self.boundary_face[pts.face] & (
+            self.boundary_vertex[self.target.faces[pts.face]] * (pts.bary > 1e-3)).any(1)
+        ok &= ~on_rim
+        return xyz, n_t, dist, ok
+
+
+def _normals(mesh: TriMesh, v: np.ndarray) -> np.ndarray:
+    return mesh.with_vertices(v).vertex_normals
+
+
+def rigid_icp(source: TriMesh, target: TriMesh, init: Rigid | None = None,
+              iterations: int = 40, trim: float = 0.9, max_angle_deg: float = 60.0,
+              max_points: int = 5000, seed: int = 0) -> tuple[Rigid, RegistrationQuality]:
+    """Rigid transform aligning `source` to `target` by point-to-plane ICP (trimmed: the
+    worst 1 - trim of the matches are ignored each step), true size kept."""
+    rng = np.random.default_rng(seed)
+    idx = np.arange(source.n_vertices)
+    if idx.size > max_points:
+        idx = np.sort(rng.choice(idx, max_points, replace=False))
+    matcher = _Matcher(target, max_angle_deg)
+    cur = Rigid.identity() if init is None else init
+    far = 10.0 * max(target.bbox_diagonal, source.bbox_diagonal)
+    for _ in range(iterations):
+        v = cur.apply(source.vertices)
+        n = _normals(source, v)[idx]
+        p = v[idx]
+        q, nq, dist, ok = matcher.match(p, n, far)
+        if ok.sum() < 6:
+            break
+        cut = np.quantile(dist[ok], trim)
+        ok &= dist <= cut
+        a, b, nn = p[ok], q[ok], nq[ok]
+        # linearised point-to-plane step: small rotation w and translation t
+        jac = np.hstack([np.cross(a, nn), nn])
+        res = np.einsum("nc,nc->n", b - a, nn)
+        step, *_ = np.linalg.lstsq(jac, res, rcond=None)
+        w, t = step[:3], step[3:]
+        ang = np.linalg.norm(w)
+        if ang > 0:
+            k = w / ang
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            r = np.eye(3) + np.sin(ang) * kx + (1 - np.cos(ang)) * kx @ kx
+        else:
+            r = np.eye(3)
+        cur = cur.then(Rigid(r, t))
+        if ang < 1e-7 and np.linalg.norm(t) < 1e-6 * target.mean_edge_length:
+            break
+    v = cur.apply(source.vertices)
+    _, _, dist, ok = matcher.match(v, _normals(source, v), 3.0 * target.mean_edge_length
+                                   + 0.02 * target.bbox_diagonal)
+    return cur, _quality(dist, ok, target)
+
+
+def affine_icp(source: TriMesh, target: TriMesh, iterations: int = 20, trim: float = 0.9,
+               max_angle_deg: float = 60.0, max_points: int = 5000, seed: int = 0
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Global affine map x -> A x + t (A (3, 3), t (3,)) fitting `source` to `target` by
+    point-to-plane ICP: recovers overall scale and shear between two faces in a few
+    steps, where closest-point (point-to-point) steps would creep along the surface."""
+    rng = np.random.default_rng(seed)
+    idx = np.arange(source.n_vertices)
+    if idx.size > max_points:
+        idx = np.sort(rng.choice(idx, max_points, replace=False))
+    matcher = _Matcher(target, max_angle_deg)
+    a_mat, t_vec = np.eye(3), np.zeros(3)
+    far = 10.0 * max(target.bbox_diagonal, source.bbox_diagonal)
+    p0 = source.vertices[idx]
+    for _ in range(iterations):
+        v = source.vertices @ a_mat.T + t_vec
+        q, nq, dist, ok = matcher.match(v[idx], _normals(source, v)[idx], far)
+        if ok.sum() < 12:
+            break
+        ok &= dist <= np.quantile(dist[ok], trim)
+        p, b, nn = p0[ok], q[ok], nq[ok]
+        # n . (A p + t) = n . q, linear in the 12 entries of (A, t)
+        jac = np.hstack([nn[:, :, None] * p[:, None, :]]).reshape(len(p), 9)
+        jac = np.hstack([jac, nn])
+        rhs = np.einsum("nc,nc->n", nn, b)
+        sol, *_ = np.linalg.lstsq(jac, rhs, rcond=None)
+        new_a, new_t = sol[:9].reshape(3, 3), sol[9:]
+        change = np.abs(p0 @ (new_a - a_mat).T + (new_t - t_vec)).max()
+        a_mat, t_vec = new_a, new_t
+        if change < 1e-4 * target.mean_edge_length:
+            break
+    return a_mat, t_vec
+
+
+def _quality(dist: np.ndarray, ok: np.ndarray, target: TriMesh,
+             max_mean: float | None = None, max_unmatched: float = 0.2) -> RegistrationQuality:
+    d = dist[ok] if ok.any() else dist
+    mm = 0.01 * target.bbox_diagonal if max_mean is None else max_mean
+    return RegistrationQuality(float(d.mean()), float(np.percentile(d, 95)),
+                               float(1.0 - ok.mean()), mm, max_unmatched)
+
+
+@dataclass(frozen=True)
+class NonRigidResult:
+    """The template's vertices (V, 3) mm deformed onto the target, which template vertices
+    found a match in the last step (V,), and the quality report."""
+
+    vertices: np.ndarray
+    matched: np.ndarray
+    quality: RegistrationQuality
+
+
+#: Stiffness schedule (relative; multiplied by the template's mean edge length squared
+#: inverse so it does not depend on units) and steps per stiffness.
+STIFFNESS = (50.0, 20.0, 8.0, 4.0, 2.0, 1.0)
+
+
+def nonrigid_icp(template: TriMesh, target: TriMesh, *,
+                 landmarks: tuple[np.ndarray, np.ndarray] | None = None,
+                 stiffness: tuple[float, ...] = STIFFNESS, steps: int = 3,
+                 gamma: float = 1.0, landmark_weight: float = 10.0,
+                 max_angle_deg: float = 60.0, max_dist: float | None = None,
+                 max_unmatched: float = 0.2) -> NonRigidResult:
+    """Optimal-step non-rigid ICP of `template` onto `target` (both mm, roughly aligned).
+
+    landmarks: (template vertex indices (L,), target points (L, 3) mm) pulled together with
+    `landmark_weight`. gamma weighs rotation/skew against translation in the stiffness.
+    max_dist: matches farther than this (mm) are dropped (default 5 % of the template's
+    bounding diagonal).
+    """
+    v0 = template.vertices
+    nv = len(v0)
+    h = template.mean_edge_length
+    max_dist = 0.05 * template.bbox_diagonal if max_dist is None else max_dist
+    # D: (V, 4V), row i = [x_i y_i z_i 1] in the columns of vertex i's affine transform
+    rows = np.repeat(np.arange(nv), 4)
+    cols = np.arange(4 * nv)
+    vh = np.hstack([v0 / h, np.ones((nv, 1))])  # scaled so the four columns are comparable
+    d_mat = sp.csr_matrix((vh.ravel(), (rows, cols)), shape=(nv, 4 * nv))
+    e = template.edges
+    ne = len(e)
+    inc = sp.csr_matrix((np.r_[np.ones(ne), -np.ones(ne)],
+                         (np.r_[np.arange(ne), np.arange(ne)], np.r_[e[:, 0], e[:, 1]])),
+                        shape=(ne, nv))
+    g = sp.diags([1.0, 1.0, 1.0, gamma])
+    mg = sp.kron(inc, g, format="csr")
+    mgtmg = (mg.T @ mg).tocsr()
+    # start from the best global affine fit (point-to-plane), in the scaled coordinates
+    a_mat, t_vec = affine_icp(template, target, max_angle_deg=max_angle_deg)
+    x = np.zeros((nv, 4, 3))
+    x[:, :3, :] = h * a_mat.T
+    x[:, 3, :] = t_vec
+    x = x.reshape(4 * nv, 3)
+
+    lm_idx, lm_pts = (None, None) if landmarks is None else landmarks
+    if lm_idx is not None:
+        lm_idx = np.asarray(lm_idx, dtype=np.int64)
+        lm_pts = np.asarray(lm_pts, dtype=np.float64)
+        dl = d_mat[lm_idx]
+        lm_a = landmark_weight ** 2 * (dl.T @ dl)
+        lm_b = landmark_weight ** 2 * (dl.T @ lm_pts)
+
+    matcher = _Matcher(target, max_angle_deg)
+    ok = np.zeros(nv, dtype=bool)
+    for alpha in stiffness:  # a handful of stiffness levels
+        for _ in range(steps):
+            v = d_mat @ x
+            q, _, _, ok = matcher.match(v, _normals(template, v), max_dist)
+            w = ok.astype(np.float64)
+            a = alpha ** 2 * mgtmg + d_mat.T @ sp.diags(w) @ d_mat
+            b = d_mat.T @ (w[:, None] * q)
+            if lm_idx is not None:
+                a = a + lm_a
+                b = b + lm_b
+            # tiny Tikhonov term keeps vertices with no match and no stiffness solvable
+            a = a + 1e-9 * sp.eye(4 * nv)
+            x_new = SPDFactor(a.tocsc()).solve(np.asarray(b))
+            moved = np.linalg.norm(d_mat @ x_new - v, axis=1).max()
+            x = x_new
+            if moved < 1e-3 * h:
+                break
+    v = d_mat @ x
+    q, _, dist, ok = matcher.match(v, _normals(template, v), max_dist)
+    quality = _quality(dist, ok, target, max_unmatched=max_unmatched)
+    return NonRigidResult(v, ok, quality)

@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+
+from cfr_addon.engine.mesh import submesh
+from cfr_addon.engine.registration import (
+    Rigid,
+    affine_icp,
+    nonrigid_icp,
+    procrustes,
+    rigid_icp,
+)
+from cfr_addon.engine.shapes import face_surface, icosphere
+
+
+def rotation(deg, axis):
+    a = np.radians(deg)
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx
+
+
+@pytest.fixture(scope="module")
+def faces():
+    return face_surface(2.5), face_surface(1.6)  # same surface, two triangulations
+
+
+def test_procrustes_recovers_rigid_and_similarity_transforms():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(30, 3)) * 20
+    r = rotation(37, [1, 2, 3])
+    q = 1.3 * p @ r.T + [4, -5, 6]
+    fit = procrustes(p, q, scale=True)
+    assert np.allclose(fit.rotation, r) and np.isclose(fit.scale, 1.3)
+    assert np.allclose(fit.apply(p), q)
+    rigid = procrustes(p, p @ r.T + 1.0)
+    assert rigid.scale == 1.0 and np.allclose(rigid.apply(p), p @ r.T + 1.0)
+    assert np.isclose(np.linalg.det(rigid.rotation), 1.0)
+    chain = rigid.then(Rigid(r.T, np.zeros(3)))
+    assert np.allclose(chain.apply(p), (p @ r.T + 1.0) @ r)
+
+
+def test_rigid_icp_undoes_a_small_motion_without_scaling(faces):
+    tpl, tgt = faces
+    r = rotation(4, [0.3, 1, 0.2])
+    moved = tgt.with_vertices(tgt.vertices @ r.T + [3.0, -2.0, 2.5])
+    fit, q = rigid_icp(tpl, moved, max_points=2000)
+    truth = tpl.vertices @ r.T + [3.0, -2.0, 2.5]
+    assert fit.scale == 1.0
+    assert np.linalg.norm(fit.apply(tpl.vertices) - truth, axis=1).mean() < 0.1
+    assert q.ok and q.mean_mm < 0.1
+
+
+def test_affine_icp_recovers_overall_scale(faces):
+    tpl, tgt = faces
+    s = np.diag([1.05, 1.0, 0.96])
+    a, t = affine_icp(tpl, tgt.with_vertices(tgt.vertices @ s.T + [1, 0, -2]), max_points=2000)
+    assert np.allclose(a, s, atol=5e-3) and np.allclose(t, [1, 0, -2], atol=0.3)
+
+
+def test_nonrigid_icp_fits_a_smooth_deformation_and_bridges_a_missing_part(faces):
+    tpl, tgt = faces
+
+    def deform(v):
+        x, y, z = v.T
+        return np.stack([1.03 * x + 2 * np.sin(z / 30), y - 2 * np.exp(-(x**2 + (z - 30)**2)
+                                                                    / 300), 0.98 * z], 1)
+
+    target = tgt.with_vertices(deform(tgt.vertices))
+    truth = deform(tpl.vertices)
+    res = nonrigid_icp(tpl, target, stiffness=(50.0, 10.0, 2.0), steps=4)
+    err = np.linalg.norm(res.vertices - truth, axis=1)
+    assert res.quality.ok and res.quality.mean_mm < 0.05
+    assert err.mean() < 1.5  # tangential sliding on a smooth face, without landmarks
+    # the target lacks its lower third (as a skull without mandible): no matches there,
+    # flagged as unmatched, and the template is not dragged onto the cut
+    cen = target.vertices[target.faces].mean(axis=1)
+    part = submesh(target, cen[:, 2] > -40).mesh
+    res2 = nonrigid_icp(tpl, part, stiffness=(50.0, 10.0, 2.0), steps=4, max_unmatched=0.5)
+    below = truth[:, 2] < -50
+    assert 0.15 < 1 - res2.matched.mean() < 0.5
+    assert not res2.matched[below].any()
+    assert np.median(np.linalg.norm(res2.vertices[below] - truth[below], axis=1)) < 5.0
+
+
+def test_quality_flags_an_unrelated_target(faces):
+    tpl, _ = faces
+    ball = icosphere(4, radius=60.0)
+    res = nonrigid_icp(tpl, ball.with_vertices(ball.vertices + [0, 100, 0]),
+                       stiffness=(50.0,), steps=2)
+    assert not res.quality.ok
+    assert "FAILED" in res.quality.describe()
