@@ -1,9 +1,10 @@
 """Principal curvatures and shape index against analytic surfaces, libigl, and invariances.
 
 Errors are relative to the local curvature scale max(|k1|, |k2|) of the analytic surface.
-On open patches only vertices farther than `_MARGIN` x (fit radius) from the boundary are
-scored: nearer ones see a one-sided neighbourhood, a known extrapolation error of every
-local fit.
+On open patches only vertices farther than (radius + 2 x smoothing) mean edge lengths from
+the boundary are scored (`_away_from_boundary`): nearer ones see a one-sided neighbourhood,
+a known extrapolation error of every local fit. Each test runs both without smoothing (the
+fit alone, "raw") and with the default smoothing where both apply.
 """
 
 from __future__ import annotations
@@ -22,8 +23,6 @@ from cfr_addon.engine.curvature import (
 )
 from cfr_addon.engine.mesh import MeshError, SurfacePoints, TriMesh, flip_faces, ring_levels
 from cfr_addon.engine.shapes import face_height, face_surface, grid_patch, icosphere
-
-_MARGIN = 2.0  # in fit radii
 
 
 # ============================================================ analytic meshes

@@ -76,11 +76,13 @@ class Curvature:
     k1, k2: (V,) float64, 1/mm, k1 >= k2, positive where convex (outward normals).
     d1, d2: (V, 3) unit principal directions of k1 and k2 (tangent, orthogonal; sign
         arbitrary). normal: (V, 3) unit normal of the fitted surface, outward.
-    valid: (V,) bool, False where the neighbourhood could not support a fit (isolated
-        vertices, components of fewer than 6 vertices, unreferenced vertices); there the
-        curvatures are 0, the directions an arbitrary tangent frame, never NaN.
-    residual: (V,) weighted RMS distance (mm) of the neighbourhood from the fitted quadric:
-        ~0 on smooth surfaces, a fraction of an edge on noisy or stair-stepped ones.
+    valid: (V,) bool, False where there is no estimate: the neighbourhood could not
+        support a fit (isolated and unreferenced vertices, pieces of fewer than 6 vertices,
+        knife-edge folds) and, with smoothing, no neighbour had one either; there the
+        curvatures are 0 and the directions an arbitrary tangent frame, never NaN.
+    residual: (V,) weighted RMS distance (mm) of the neighbourhood from the fitted quadric
+        (before smoothing): ~0 on smooth surfaces, a fraction of an edge on noisy or
+        stair-stepped ones; 0 where there was no fit.
     """
 
     k1: np.ndarray
@@ -138,7 +140,8 @@ def principal_curvatures(mesh: TriMesh, *, method: Method = "quadric",
     smoothing: standard deviation, in mean edge lengths, of the Gaussian averaging of the
         curvature tensors after the fit; 0 for none. The default suits CT-derived surfaces
         (stair-steps, noise); on clean meshes 0 is exact to O(h^2). Cost grows as its square.
-    Raises MeshError for meshes without faces or with non-finite coordinates.
+    Raises MeshError for meshes without faces, with non-finite coordinates, or where no
+    vertex at all has enough neighbours for a fit.
     """
     if method != "quadric":
         raise ValueError(f"method must be 'quadric', not {method!r}")
@@ -392,8 +395,8 @@ def _smooth_tensors(mesh: TriMesh, fit: _Fit, sigma: float) -> Curvature:
     """Average the fitted curvature tensors (and normals) with a discrete Gaussian of
     standard deviation sigma (mm per tangent axis): repeated means over the fit
     neighbourhoods with weights (fit weight x vertex area), as many steps as the variance
-    asks; then project on the averaged tangent plane and diagonalise. Invalid vertices
-    neither give nor receive values."""
+    asks; then project on the averaged tangent plane and diagonalise. Vertices without a
+    fit give nothing but receive their fitted neighbours' mean (and become valid)."""
     c = fit.curvature
     nb = fit.neighbours
     nv = mesh.n_vertices
@@ -401,12 +404,12 @@ def _smooth_tensors(mesh: TriMesh, fit: _Fit, sigma: float) -> Curvature:
     i, j = np.repeat(np.arange(nv), counts), nb.indices
     w = fit.weights * mesh.vertex_areas[j] * c.valid[j]
     total = np.bincount(i, w, nv)
-    has = c.valid & (total > 0)
+    has = total > 0  # vertices without a fit of their own take their neighbours' mean
     w = w / np.where(has, total, 1.0)[i]
     step = sp.csr_matrix((w, j, nb.indptr), shape=nb.shape)
     # Each step spreads values with the covariance of its weights: per tangent axis about
     # half the mean squared distance, so k steps reach variance k * m2 / 2.
-    m2 = np.bincount(i, w * fit.dist2, nv)[has]
+    m2 = np.bincount(i, w * fit.dist2, nv)[has & c.valid]
     if m2.size == 0 or not np.median(m2) > 0:
         return c
     n_steps = int(np.ceil(2.0 * sigma * sigma / np.median(m2)))
@@ -416,7 +419,7 @@ def _smooth_tensors(mesh: TriMesh, fit: _Fit, sigma: float) -> Curvature:
     a, b = (0, 1, 2, 0, 0, 1), (0, 1, 2, 1, 2, 2)
     tens = (c.k1[:, None] * c.d1[:, a] * c.d1[:, b] + c.k2[:, None] * c.d2[:, a] * c.d2[:, b])
     nn = c.normal[:, a] * c.normal[:, b]
-    vals = np.concatenate([tens, nn, c.normal], axis=1) * has[:, None]
+    vals = np.concatenate([tens, nn, c.normal], axis=1) * c.valid[:, None]
     for _ in range(n_steps):  # a few dozen sparse products for the defaults
         vals = step @ vals
     tens, nn, normal = vals[:, :6], vals[:, 6:12], vals[:, 12:]
