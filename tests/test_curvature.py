@@ -219,6 +219,9 @@ def test_sphere_converges_and_is_a_cap_outside_a_cup_inside(smoothing):
         np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
         assert np.abs(np.einsum("ij,ij->i", d, c.normal)).max() < 1e-9
     assert np.abs(np.einsum("ij,ij->i", c.d1, c.d2)).max() < 1e-9
+    np.testing.assert_allclose(c.mean * r, 1.0, atol=0.02)
+    np.testing.assert_allclose(c.gaussian * r * r, 1.0, atol=0.04)
+    np.testing.assert_allclose(c.curvedness * r, 1.0, atol=0.02)
 
     inside = _curv(flip_faces(mesh), smoothing)  # normals inward: seen from inside
     np.testing.assert_allclose(inside.k1, -c.k2, rtol=1e-9, atol=1e-12)
@@ -304,6 +307,21 @@ def test_agrees_with_libigl_on_a_smooth_torus():
     assert (np.maximum(np.abs(c.k1 - k1), np.abs(c.k2 - k2)) / scale).max() < 0.01
     assert np.abs(c.shape_index - shape_index(k1, k2)).max() < 0.005
     assert np.abs(np.einsum("ij,ij->i", c.d1, d1)).min() > 0.999
+
+
+def test_residual_measures_the_noise():
+    rng = np.random.default_rng(4)
+    plane = grid_patch(60, 60, (59.0, 59.0))
+    sigma = 0.05
+    noisy = plane.with_vertices(plane.vertices + np.c_[np.zeros((plane.n_vertices, 2)),
+                                                       rng.normal(scale=sigma,
+                                                                  size=plane.n_vertices)])
+    far = _away_from_boundary(plane, RADIUS, 0.0)
+    res = principal_curvatures(noisy, smoothing=0.0).residual[far]
+    # ~18 weighted points against 6 coefficients: measured 0.65 sigma
+    assert 0.5 * sigma < np.median(res) < 0.85 * sigma
+    sphere = icosphere(4, 10.0)
+    assert principal_curvatures(sphere).residual.max() < 1e-3 * sphere.mean_edge_length
 
 
 # ============================================= noise, CT-like meshes, a face
