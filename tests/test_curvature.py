@@ -21,7 +21,16 @@ from cfr_addon.engine.curvature import (
     principal_curvatures,
     shape_index,
 )
-from cfr_addon.engine.mesh import MeshError, SurfacePoints, TriMesh, flip_faces, ring_levels
+from cfr_addon.engine.mesh import (
+    MeshError,
+    SurfacePoints,
+    TriMesh,
+    clean_for_geodesics,
+    flip_faces,
+    keep_component,
+    ring_levels,
+    submesh,
+)
 from cfr_addon.engine.shapes import face_height, face_surface, grid_patch, icosphere
 
 
@@ -133,8 +142,6 @@ def ct_like(sdf, lo: np.ndarray, hi: np.ndarray, voxel: tuple[float, float, floa
     the 0..1 occupancy), blurred by one voxel, iso-surface at 0.5 by marching cubes. Gives
     stair-steps, slivers and noise; outward faces."""
     from scipy.ndimage import gaussian_filter
-
-    from cfr_addon.engine.mesh import clean_for_geodesics
 
     measure = pytest.importorskip("skimage.measure")
     axes = [np.arange(lo[k], hi[k] + voxel[k], voxel[k]) for k in range(3)]
@@ -365,6 +372,29 @@ def test_ct_like_stair_stepped_sphere():
     assert np.percentile(c.shape_index, 99) < 0.15
     raw = principal_curvatures(mesh, smoothing=0.0)
     assert raw.shape_index.mean() > 0.2
+
+
+def test_ct_like_face_against_its_analytic_curvature():
+    """The stylised face voxelised like a CT (as above): the product's main input. Truth at
+    the nearest vertex of a 0.5 mm mesh of the analytic face."""
+    lo, hi = np.array([-72.0, -10.0, -88.0]), np.array([72.0, 95.0, 100.0])
+    solid = ct_like(lambda x, y, z: np.maximum(-(y + face_height(x, z)), y - 90.0), lo, hi,
+                    (0.96, 0.96, 1.5), noise=0.3, seed=0)
+    front = submesh(solid, (solid.vertices[solid.faces, 1] < 75.0).all(axis=1)).mesh
+    mesh = keep_component(front).mesh
+    ref = face_surface(0.5)
+    _, idx = cKDTree(ref.vertices).query(mesh.vertices)
+    k1, k2 = face_truth(ref.vertices[idx, 0], ref.vertices[idx, 2])
+    d, _ = cKDTree(mesh.vertices[mesh.boundary_vertex_mask]).query(mesh.vertices)
+    far = d > 15.0
+    c = principal_curvatures(mesh)
+    assert c.valid.all()
+    err = np.abs(c.shape_index - shape_index(k1, k2))[far]
+    assert err.mean() < 0.08  # measured 0.059 (docs/curvature.md)
+    raw = principal_curvatures(mesh, smoothing=0.0)
+    assert np.abs(raw.shape_index - shape_index(k1, k2))[far].mean() > 0.2
+    nose = int(np.argmin(mesh.vertices[:, 1]))
+    assert c.shape_index[nose] < 0.25
 
 
 @pytest.mark.parametrize("smoothing, mae", [(0.0, 0.01), (None, 0.08)])
