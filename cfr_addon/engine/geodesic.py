@@ -1,21 +1,30 @@
 """Geodesic distance by the heat method (Crane, Weischedel and Wardetzky 2013).
 
-    1. heat:     (M + t L) u = delta          t = t_factor * (mean edge length)^2
+    1. heat:     (M + t L) u = b              t = t_factor * (mean edge length)^2
     2. field:    X = -grad u / |grad u|       per face
-    3. Poisson:  L phi = G^T A X              least squares, natural boundary
-    4. shift:    phi -= phi(source); clamp at 0; other components get +inf
+    3. Poisson:  (L + eps M) phi = G^T A X    least squares, natural boundary
+    4. shift:    phi -= phi(sources) per component; clamp at 0; other components get +inf
 
-`HeatGeodesics` factors the matrices once per mesh; each `distance()` is back-substitutions.
+L is the cotangent stiffness matrix, M the lumped (barycentric) mass matrix, b the load of
+the source points (their barycentric weights). `HeatGeodesics` factors the matrices once per
+mesh; each `distance()` is back-substitutions only.
 
 Boundary conditions for step 1 on meshes with boundary: "neumann" (natural), "dirichlet"
-(u = 0 on the boundary) or "average" of the two, as Crane et al. recommend (section 3.4).
+(u = 0 on the boundary, one more factorisation) or "average" of the two, as Crane et al.
+suggest (section 3.4). Defaults below were chosen by measurement against exact polyhedral
+geodesics on the real head CT (docs/geodesics.md): Neumann with t = 1.5 h^2 is as accurate
+there as the average at its best time step, and needs two factorisations instead of three.
 
-Numerics (see ../docs/geodesics.md for the measurements behind the defaults):
-- the source is scaled so the heat values use the whole double range; far from the source
-  they fall towards 1e-300 on fine meshes, and each face's three values are rescaled by
-  their maximum before the gradient so its direction survives;
-- the Poisson matrix is regularised by eps * M (not eps * I, which biases fine meshes);
-- cotangents are clamped (operators.MAX_COT) so marching-cubes slivers stay harmless.
+Numerics:
+- the source load is scaled so the heat uses the whole double range (far from the source
+  it falls by about 0.4 decades per edge length at t = h^2); each face's three values are
+  divided by their largest before the gradient, so the direction survives values near 1e-300;
+  faces whose heat underflowed to zero are counted in `DistanceField.n_underflow_faces`;
+- the Poisson matrix is regularised by eps * M (eps * I biases fine meshes);
+- cotangents are capped per face (operators.MAX_COT) so marching-cubes slivers stay harmless
+  while L stays positive semi-definite;
+- vertices without area (only on zero-area faces, or on none) are kept out of the solves and
+  get the least neighbour distance plus the edge length.
 """
 
 from __future__ import annotations
@@ -24,6 +33,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import scipy.sparse as sp
 
 from .linsolve import SPDFactor
 from .mesh import MeshError, SurfacePoints, TriMesh
@@ -32,135 +42,206 @@ from .operators import (
     barycentric_gradients,
     cotan_laplacian,
     integrated_divergence,
-    mass_matrix,
 )
 
 Boundary = Literal["neumann", "dirichlet", "average"]
 Sources = int | np.integer | np.ndarray | list | SurfacePoints
 
-#: Default time step factor: t = T_FACTOR * h^2. See docs/geodesics.md for the measurement.
-T_FACTOR = 1.0
-#: Default boundary condition for the heat step.
-BOUNDARY: Boundary = "average"
+#: Default time step factor: t = T_FACTOR * h^2 (h the mean edge length). Chosen by
+#: measurement on the real CT face (docs/geodesics.md); Crane et al. and the peers use 1.
+T_FACTOR = 1.5
+#: Default boundary condition for the heat step (docs/geodesics.md).
+BOUNDARY: Boundary = "neumann"
 
-_HEAT_SCALE = 1e200  # heat at the source ~ 1e200: far-field values stay above 1e-308
+#: heat load scale: the heat at a source is about 1e279, so values down to 1e-308 leave
+#: about 590 decades (~1300 edge lengths at t = 1.5 h^2) before anything underflows
+_HEAT_SCALE = 1e280
+_POISSON_EPS = 1e-6  # eps * area = 1e-6: the shift it causes is far below the error
+_INERT_ROUNDS = 8
 
 
 @dataclass(frozen=True)
 class DistanceField:
-    """Geodesic distance (V,) in mm from a source set, with the face gradient used to trace
-    paths. `values` is +inf on components that hold no source."""
+    """Geodesic distance from a source set.
+
+    values: (V,) float64 mm, 0 at the sources, +inf on components that hold no source.
+    sources: the source points. dirichlet_used: whether the Dirichlet heat solution entered
+    (False for "neumann", or when a source touches the boundary).
+    n_underflow_faces: faces reached by no heat at all (their direction is unknown and the
+    distance there is interpolated by the Poisson step); 0 unless the mesh spans well over
+    a thousand edge lengths.
+    """
 
     values: np.ndarray
     sources: SurfacePoints
     dirichlet_used: bool
+    n_underflow_faces: int = 0
 
 
 class HeatGeodesics:
     """Heat-method geodesic distance on one mesh; factor once, query many sources.
 
     mesh: the surface (mm). t_factor: heat time step in units of (mean edge length)^2.
-    boundary: heat-step boundary condition on meshes with boundary.
+    boundary: heat-step boundary condition on meshes with boundary ("neumann", "dirichlet",
+    "average"). max_cot: per-face cap on |cot| (None: no cap).
     """
 
     def __init__(self, mesh: TriMesh, t_factor: float = T_FACTOR,
                  boundary: Boundary = BOUNDARY, max_cot: float | None = MAX_COT):
         if boundary not in ("neumann", "dirichlet", "average"):
             raise ValueError(f"boundary must be neumann, dirichlet or average, not {boundary!r}")
-        if not t_factor > 0:
-            raise ValueError("t_factor must be positive")
+        if not (np.isfinite(t_factor) and t_factor > 0):
+            raise ValueError(f"t_factor must be a positive number, not {t_factor!r}")
         if mesh.n_faces == 0:
             raise MeshError("The mesh has no faces, so there is no surface to measure on.")
         if not np.isfinite(mesh.vertices).all():
             raise MeshError("The mesh has NaN or infinite coordinates; fix them first.")
+        if not mesh.total_area > 0:
+            raise MeshError("All faces of the mesh have zero area; there is no surface.")
         self.mesh = mesh
         self.boundary = boundary
-        h = mesh.mean_edge_length
-        self.t = float(t_factor) * h * h
         self.t_factor = float(t_factor)
+        h = mesh.mean_edge_length
+        self.t = self.t_factor * h * h
 
+        n = mesh.n_vertices
         L = cotan_laplacian(mesh, max_cot)
-        M = mass_matrix(mesh)
+        mass = np.asarray(mesh.vertex_areas, dtype=np.float64)
+        # vertices without area have no equation: pin them (identity rows) and fill later
+        self._inert = ~(mass > 0)
+        pin = sp.diags(self._inert.astype(np.float64))  # their rows of L are empty already
         self._grads = barycentric_gradients(mesh)
-        heat = (M + self.t * L).tocsc()
+        heat = (sp.diags(mass) + self.t * L + pin).tocsc()
         self._heat = SPDFactor(heat)
 
-        self._interior = None
-        self._heat_d = None
-        if boundary != "neumann" and mesh.boundary_vertex_mask.any():
-            used = np.zeros(mesh.n_vertices, dtype=bool)
-            used[mesh.faces.ravel()] = True
-            interior = np.flatnonzero(used & ~mesh.boundary_vertex_mask)
-            self._interior = interior
-            self._heat_d = SPDFactor(heat[interior][:, interior])
+        eps = _POISSON_EPS / mesh.total_area
+        self._poisson = SPDFactor((L + sp.diags(eps * mass) + pin).tocsc(),
+                                  order=self._heat.order)
 
-        area = max(mesh.total_area, np.finfo(float).tiny)
-        self._poisson = SPDFactor((L + (1e-6 / area) * M).tocsc())
+        self._interior: np.ndarray | None = None
+        self._heat_d: SPDFactor | None = None
+        on_boundary = mesh.boundary_vertex_mask & ~self._inert
+        if boundary != "neumann" and on_boundary.any():
+            interior = np.flatnonzero(~on_boundary)
+            self._interior = interior
+            order = self._heat.order
+            if order is not None:  # keep the elimination order, restricted to the interior
+                local = np.full(n, -1, dtype=np.int64)
+                local[interior] = np.arange(interior.size)
+                order = local[order]
+                order = order[order >= 0]
+            self._heat_d = SPDFactor(heat.tocsr()[interior][:, interior], order=order)
         self._component = mesh.vertex_component
 
     @property
     def backend(self) -> str:
+        """Sparse solver in use: 'cholmod' or 'superlu'."""
         return self._heat.backend
 
     # ----------------------------------------------------------------- public
     def distance(self, sources: Sources) -> np.ndarray:
-        """(V,) float64 geodesic distance in mm from `sources` (vertex index, indices, or
-        SurfacePoints), 0 at the sources, +inf on components without a source."""
+        """(V,) float64 geodesic distance in mm from `sources` (a vertex index, indices, or
+        SurfacePoints; several sources give the distance to the nearest), 0 at the sources,
+        +inf on components without a source."""
         return self.field(sources).values
 
     def field(self, sources: Sources) -> DistanceField:
+        """Like `distance`, with the sources and diagnostics (see `DistanceField`)."""
+        mesh = self.mesh
         pts = self._as_points(sources)
-        delta = np.zeros(self.mesh.n_vertices)
-        np.add.at(delta, self.mesh.faces[pts.face].ravel(), pts.bary.ravel())
-        scale = _HEAT_SCALE * float(np.mean(self.mesh.vertex_areas[self.mesh.faces[pts.face]]))
-        u = self._heat.solve(delta * scale)
+        corners = mesh.faces[pts.face]  # (K, 3)
+        b = np.bincount(corners.ravel(), pts.bary.ravel(), mesh.n_vertices)
+        b[self._inert] = 0.0
+        scale = _HEAT_SCALE * float(np.mean(mesh.vertex_areas[corners]))
+        u = self._heat.solve(b * scale)
 
         use_d = False
         if self._heat_d is not None:
-            on_boundary = self.mesh.boundary_vertex_mask[self.mesh.faces[pts.face]]
-            if not np.any(on_boundary & (pts.bary > 0)):
+            touches = mesh.boundary_vertex_mask[corners] & (pts.bary > 0)
+            if not touches.any():  # a source on the boundary gets no heat with u = 0 there
                 u_d = np.zeros_like(u)
-                u_d[self._interior] = self._heat_d.solve(delta[self._interior] * scale)
+                u_d[self._interior] = self._heat_d.solve(b[self._interior] * scale)
                 u = u_d if self.boundary == "dirichlet" else 0.5 * (u + u_d)
                 use_d = True
-            # A source on the boundary carries no heat under u = 0 there: use Neumann.
 
-        x = self._unit_field(u)
-        rhs = integrated_divergence(self.mesh, x, self._grads)
+        x, cold = self._unit_field(u)
+        if use_d:  # faces with all corners on the boundary are zero by the condition itself
+            cold &= ~mesh.boundary_vertex_mask[mesh.faces].all(axis=1)
+        n_under = int(np.count_nonzero(cold))
+        rhs = integrated_divergence(mesh, x, self._grads)
+        rhs[self._inert] = 0.0
         phi = self._poisson.solve(rhs)
-        phi = phi - float(np.mean(pts.interpolate(self.mesh, phi)))
+
+        # shift each component holding sources so its sources sit at 0 (on average)
+        comp = self._component
+        src_comp = comp[corners[:, 0]]
+        n_comp = int(comp.max()) + 1
+        count = np.bincount(src_comp, minlength=n_comp)
+        total = np.bincount(src_comp, pts.interpolate(mesh, phi), minlength=n_comp)
+        reached = count > 0
+        shift = np.divide(total, count, out=np.zeros(n_comp), where=reached)
+        phi = phi - shift[comp]
         np.maximum(phi, 0.0, out=phi)
-        reached = np.isin(self._component, np.unique(self._component[self.mesh.faces[pts.face]]))
-        phi[~reached] = np.inf
-        return DistanceField(phi, pts, use_d)
+        phi[~reached[comp]] = np.inf
+        if self._inert.any():
+            phi = self._fill_inert(phi, reached[comp])
+        return DistanceField(phi, pts, use_d, n_under)
 
     # ---------------------------------------------------------------- helpers
-    def _unit_field(self, u: np.ndarray) -> np.ndarray:
+    def _unit_field(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(F, 3) -grad u / |grad u|, robust to tiny heat values (each face's three values
-        are divided by their largest magnitude first; the direction is unchanged)."""
+        are divided by their largest magnitude first; the direction is unchanged), and the
+        (F,) mask of faces with positive area and no heat at all."""
         uf = u[self.mesh.faces]
         m = np.abs(uf).max(axis=1, keepdims=True)
         uf = np.divide(uf, m, out=np.zeros_like(uf), where=m > 0)
         g = np.einsum("fk,fkc->fc", uf, self._grads)
         n = np.linalg.norm(g, axis=1, keepdims=True)
-        return -np.divide(g, n, out=np.zeros_like(g), where=n > 0)
+        cold = (m[:, 0] == 0) & (self.mesh.face_areas > 0)
+        return -np.divide(g, n, out=np.zeros_like(g), where=n > 0), cold
+
+    def _fill_inert(self, phi: np.ndarray, on_source_component: np.ndarray) -> np.ndarray:
+        """Vertices without area: least (neighbour distance + edge length), a few rounds."""
+        mesh = self.mesh
+        e = mesh.edges
+        length = mesh.edge_lengths
+        todo = self._inert & on_source_component
+        phi = phi.copy()
+        phi[todo] = np.inf
+        for _ in range(_INERT_ROUNDS):  # chains of such vertices are a handful long at most
+            if not np.isinf(phi[todo]).any():
+                break
+            cand = np.full(mesh.n_vertices, np.inf)
+            np.minimum.at(cand, e[:, 0], phi[e[:, 1]] + length)
+            np.minimum.at(cand, e[:, 1], phi[e[:, 0]] + length)
+            phi[todo] = np.minimum(phi[todo], cand[todo])
+        return phi
 
     def _as_points(self, sources: Sources) -> SurfacePoints:
+        mesh = self.mesh
         if isinstance(sources, SurfacePoints):
             pts = sources
             if len(pts) == 0:
                 raise ValueError("no source points given")
-            if pts.face.min() < 0 or pts.face.max() >= self.mesh.n_faces:
-                raise ValueError("a source face index is out of range")
-            if np.any(pts.bary < -1e-9) or np.any(np.abs(pts.bary.sum(1) - 1) > 1e-6):
-                raise ValueError("barycentric coordinates must be >= 0 and sum to 1")
+            if pts.face.min() < 0 or pts.face.max() >= mesh.n_faces:
+                raise ValueError(f"a source face index is outside 0..{mesh.n_faces - 1}")
+            if (not np.isfinite(pts.bary).all() or np.any(pts.bary < -1e-9)
+                    or np.any(np.abs(pts.bary.sum(1) - 1) > 1e-6)):
+                raise ValueError("source barycentric coordinates must be >= 0 and sum to 1")
+            if np.any(mesh.face_areas[pts.face] <= 0):
+                raise ValueError("a source lies on a zero-area face; pick a point on another")
             return pts
-        v = np.atleast_1d(np.asarray(sources, dtype=np.int64))
-        if v.size == 0:
+        arr = np.atleast_1d(np.asarray(sources))
+        if arr.size == 0:
             raise ValueError("no source vertices given")
-        if v.min() < 0 or v.max() >= self.mesh.n_vertices:
-            raise ValueError(f"source vertex out of range 0..{self.mesh.n_vertices - 1}")
-        return SurfacePoints.at_vertices(self.mesh, v)
+        if not np.issubdtype(arr.dtype, np.integer):
+            raise ValueError(f"source vertices must be integer indices, got {arr.dtype}")
+        v = arr.astype(np.int64).ravel()
+        if v.min() < 0 or v.max() >= mesh.n_vertices:
+            raise ValueError(f"source vertex out of range 0..{mesh.n_vertices - 1}")
+        if self._inert[v].any():
+            raise ValueError("a source vertex belongs to no face with area; pick another")
+        return SurfacePoints.at_vertices(mesh, v)
 
 
 def heat_geodesic_distance(mesh: TriMesh, sources: Sources, **kwargs) -> np.ndarray:

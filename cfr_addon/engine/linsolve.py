@@ -1,8 +1,17 @@
 """Factor a sparse symmetric positive-definite matrix once, then solve many right-hand sides.
 
-Uses cholespy (CHOLMOD, bundled with the extension, 1.5-3.5x faster and half the memory of
-SuperLU on these matrices) when it imports, and scipy's SuperLU otherwise. Set the
-environment variable CFR_SOLVER=scipy to force the fallback.
+Two backends, chosen per matrix size by measurement (docs/geodesics.md, "Solvers"):
+- "superlu" (scipy): SuperLU in symmetric mode (minimum degree on A + A^T, no pivoting, which
+  is stable for SPD matrices). Fastest here up to about 10^5 unknowns, and its ordering can be
+  handed to a second matrix with the same pattern (the heat method's two matrices), which
+  then skips the ordering step.
+- "cholmod" (cholespy, bundled with the extension): CHOLMOD with its own ordering; about half
+  the memory of SuperLU and faster on large meshes (1.3 s vs 1.4 s at 173k, 8.8 s / 1.3 GB at
+  690k, where SuperLU ran out of time and memory).
+
+Set the environment variable CFR_SOLVER to "scipy" or "cholmod" to force a backend (read when
+each factor is made); "auto" or unset chooses by size. Without cholespy, "superlu" is used
+throughout (with COLAMD ordering on large matrices, where minimum degree degrades).
 """
 
 from __future__ import annotations
@@ -18,35 +27,74 @@ try:  # optional: falls back to scipy
 except ImportError:  # pragma: no cover - exercised when the wheel is missing
     _cholespy = None
 
+#: Up to this many unknowns SuperLU (symmetric mode) beats CHOLMOD here (0.16 s vs 0.26 s
+#: at 43k unknowns; even at 173k; CHOLMOD ahead beyond, and at half the memory).
+SUPERLU_MAX_N = 120_000
 
-def backend_name() -> str:
-    """'cholmod' or 'superlu': what `SPDFactor` will use in this process."""
-    if _cholespy is not None and os.environ.get("CFR_SOLVER", "").lower() != "scipy":
+_SYMMETRIC = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+
+def backend_name(n: int | None = None) -> str:
+    """'cholmod' or 'superlu': what `SPDFactor` uses for an n x n matrix in this process
+    (n=None: for a large matrix)."""
+    choice = os.environ.get("CFR_SOLVER", "auto").strip().lower()
+    if choice == "scipy" or _cholespy is None:
+        return "superlu"
+    if choice == "cholmod":
         return "cholmod"
-    return "superlu"
+    if choice not in ("", "auto"):
+        raise ValueError(f"CFR_SOLVER must be scipy, cholmod or auto, not {choice!r}")
+    return "superlu" if n is not None and n <= SUPERLU_MAX_N else "cholmod"
 
 
 class SPDFactor:
-    """A factorisation of a sparse SPD matrix A (n, n); `solve` takes (n,) or (n, k)."""
+    """A factorisation of a sparse SPD matrix A (n, n); `solve` takes (n,) or (n, k).
 
-    def __init__(self, a: sp.spmatrix):
-        a = sp.csc_matrix(a, dtype=np.float64)
+    order: optional elimination order (n,) to reuse (see `order`), e.g. from a matrix with
+    the same pattern; used by the SuperLU backend, ignored by CHOLMOD (it orders itself).
+    """
+
+    def __init__(self, a: sp.spmatrix, order: np.ndarray | None = None):
+        a = sp.csc_matrix(a, dtype=np.float64, copy=True)
         a.sum_duplicates()
+        if a.shape[0] != a.shape[1]:
+            raise ValueError(f"matrix must be square, got {a.shape}")
         self.n = a.shape[0]
-        self.backend = backend_name()
+        self.backend = backend_name(self.n)
+        self._order: np.ndarray | None = None
         if self.backend == "cholmod":
+            # cholespy sorts the arrays it is given in place: they are private copies here
             self._chol = _cholespy.CholeskySolverD(
                 self.n,
                 a.indptr.astype(np.int32),
                 a.indices.astype(np.int32),
-                np.ascontiguousarray(a.data),
+                a.data.copy(),
                 _cholespy.MatrixType.CSC,
             )
+        elif order is not None:
+            p = np.asarray(order, dtype=np.int64)
+            if p.shape != (self.n,):
+                raise ValueError(f"order has shape {p.shape}, expected ({self.n},)")
+            self._lu = spla.splu(a[p][:, p].tocsc(), permc_spec="NATURAL", **_SYMMETRIC)
+            self._order = p
+        elif self.n <= SUPERLU_MAX_N:
+            self._lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", **_SYMMETRIC)
+            # symmetric mode: rows and columns share one permutation; as an elimination
+            # order (k-th eliminated unknown) it is the inverse of perm_c
+            self._reusable = np.argsort(self._lu.perm_c)
         else:
-            # COLAMD: measured 20-40x faster than MMD_AT_PLUS_A on mesh Laplacians.
+            # minimum degree degrades on large matrices (minutes, > 4 GB at 690k): COLAMD
             self._lu = spla.splu(a, permc_spec="COLAMD")
 
+    @property
+    def order(self) -> np.ndarray | None:
+        """(n,) elimination order that a matrix with the same pattern can reuse, or None."""
+        if self._order is not None:
+            return self._order
+        return getattr(self, "_reusable", None)
+
     def solve(self, b: np.ndarray) -> np.ndarray:
+        """x with A x = b; b (n,) or (n, k) float64, not modified."""
         b = np.ascontiguousarray(b, dtype=np.float64)
         if b.shape[0] != self.n:
             raise ValueError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
@@ -54,4 +102,10 @@ class SPDFactor:
             x = np.zeros_like(b)
             self._chol.solve(b, x)
             return x
-        return self._lu.solve(b)
+        if self._order is None:
+            return self._lu.solve(b)
+        p = self._order
+        x = np.empty_like(b)
+        x[p] = self._lu.solve(np.ascontiguousarray(b[p]))
+        return x
+

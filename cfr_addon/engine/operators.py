@@ -17,8 +17,16 @@ MAX_COT = 5e3
 
 
 def corner_cotangents(mesh: TriMesh, max_cot: float | None = MAX_COT) -> np.ndarray:
-    """(F, 3) cotangent of the angle at each corner, clamped to [-max_cot, max_cot];
-    zero for zero-area faces."""
+    """(F, 3) cotangent of the angle at each corner; zero for zero-area faces.
+
+    max_cot: on faces where some |cot| exceeds it, all three cotangents are scaled down
+    together so the largest is max_cot. Clipping each corner alone would make a sliver's
+    stiffness indefinite (the cotangents of a triangle satisfy c0 c1 + c1 c2 + c2 c0 = 1);
+    a common positive factor keeps every face's contribution, and so L, positive
+    semi-definite.
+    """
+    if max_cot is not None and not max_cot > 0:
+        raise ValueError("max_cot must be positive or None")
     p = mesh.vertices[mesh.faces]
     u = p[:, NEXT] - p
     w = p[:, PREV] - p
@@ -26,7 +34,8 @@ def corner_cotangents(mesh: TriMesh, max_cot: float | None = MAX_COT) -> np.ndar
     twice_area = 2.0 * mesh.face_areas[:, None]
     cot = np.divide(dot, twice_area, out=np.zeros_like(dot), where=twice_area > 0)
     if max_cot is not None:
-        np.clip(cot, -max_cot, max_cot, out=cot)
+        big = np.abs(cot).max(axis=1, keepdims=True)
+        cot *= np.minimum(1.0, max_cot / np.maximum(big, np.finfo(float).tiny))
     return cot
 
 
