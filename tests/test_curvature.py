@@ -542,3 +542,18 @@ def test_network_features_reject_bad_input_and_leave_it_alone():
         network_features(mesh, si, np.array([1.5]))
     with pytest.raises(ValueError, match="out of range"):
         network_features(mesh, si, np.array([25]))
+
+
+# ================================================================ real CT
+@pytest.mark.realdata
+def test_real_ct_face_is_finite_and_its_nose_tip_a_cap(ct_face):
+    c = principal_curvatures(ct_face)
+    si = c.shape_index
+    assert c.valid.all() and np.isfinite(si).all()
+    tip = int(np.argmin(ct_face.vertices[:, 1]))  # most forward point (face looks to -Y)
+    assert c.k2[tip] > 0
+    near = np.linalg.norm(ct_face.vertices - ct_face.vertices[tip], axis=1) < 5.0
+    assert si[near].mean() < 0.06  # measured 0.027; without smoothing 0.097
+    assert network_features(ct_face, si, np.array([tip]))[0] < 0.1
+    # the nose tip is forward-facing: the fitted normal looks to -Y
+    assert c.normal[tip, 1] < -0.9
