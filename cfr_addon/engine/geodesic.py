@@ -3,7 +3,8 @@
     1. heat:     (M + t L) u = b              t = t_factor * (mean edge length)^2
     2. field:    X = -grad u / |grad u|       per face
     3. Poisson:  (L + eps M) phi = G^T A X    least squares, natural boundary
-    4. shift:    phi -= phi(sources) per component; clamp at 0; other components get +inf
+    4. shift:    phi -= phi(sources) per component (read at the source faces' corners);
+                 clamp at 0; other components get +inf
 
 L is the cotangent stiffness matrix, M the lumped (barycentric) mass matrix, b the load of
 the source points (their barycentric weights). `HeatGeodesics` factors the matrices once per
@@ -12,8 +13,9 @@ mesh; each `distance()` is back-substitutions only.
 Boundary conditions for step 1 on meshes with boundary: "neumann" (natural), "dirichlet"
 (u = 0 on the boundary, one more factorisation) or "average" of the two, as Crane et al.
 suggest (section 3.4). Defaults below were chosen by measurement against exact polyhedral
-geodesics on the real head CT (docs/geodesics.md): Neumann with t = 1.5 h^2 is as accurate
-there as the average at its best time step, and needs two factorisations instead of three.
+geodesics on the real head CT and irregular synthetic faces (docs/geodesics.md): Neumann with
+t = 2 h^2 is as accurate there as the average at its best time step, and needs two
+factorisations instead of three.
 
 Numerics:
 - the source load is scaled so the heat uses the whole double range (far from the source
@@ -49,12 +51,12 @@ Sources = int | np.integer | np.ndarray | list | SurfacePoints
 
 #: Default time step factor: t = T_FACTOR * h^2 (h the mean edge length). Chosen by
 #: measurement on the real CT face (docs/geodesics.md); Crane et al. and the peers use 1.
-T_FACTOR = 1.5
+T_FACTOR = 2.0
 #: Default boundary condition for the heat step (docs/geodesics.md).
 BOUNDARY: Boundary = "neumann"
 
 #: heat load scale: the heat at a source is about 1e279, so values down to 1e-308 leave
-#: about 590 decades (~1300 edge lengths at t = 1.5 h^2) before anything underflows
+#: about 590 decades (~1500 edge lengths at t = 2 h^2) before anything underflows
 _HEAT_SCALE = 1e280
 _POISSON_EPS = 1e-6  # eps * area = 1e-6: the shift it causes is far below the error
 _INERT_ROUNDS = 8
@@ -172,12 +174,18 @@ class HeatGeodesics:
         rhs[self._inert] = 0.0
         phi = self._poisson.solve(rhs)
 
-        # shift each component holding sources so its sources sit at 0 (on average)
+        # shift each component holding sources so its sources sit at 0 (on average). phi is
+        # known only up to a constant; at the corners of a source's face the distance is the
+        # straight line to the point (exact inside a triangle), so the constant is read off
+        # there (interpolating phi at the point instead would put the cone's tip half an
+        # edge too low for points inside faces)
         comp = self._component
         src_comp = comp[corners[:, 0]]
         n_comp = int(comp.max()) + 1
+        to_corner = np.linalg.norm(mesh.vertices[corners] - pts.xyz(mesh)[:, None, :], axis=2)
+        offset = np.einsum("kj,kj->k", pts.bary, phi[corners] - to_corner)
         count = np.bincount(src_comp, minlength=n_comp)
-        total = np.bincount(src_comp, pts.interpolate(mesh, phi), minlength=n_comp)
+        total = np.bincount(src_comp, offset, minlength=n_comp)
         reached = count > 0
         shift = np.divide(total, count, out=np.zeros(n_comp), where=reached)
         phi = phi - shift[comp]

@@ -35,7 +35,8 @@ def corner_cotangents(mesh: TriMesh, max_cot: float | None = MAX_COT) -> np.ndar
     cot = np.divide(dot, twice_area, out=np.zeros_like(dot), where=twice_area > 0)
     if max_cot is not None:
         big = np.abs(cot).max(axis=1, keepdims=True)
-        cot *= np.minimum(1.0, max_cot / np.maximum(big, np.finfo(float).tiny))
+        over = big > max_cot
+        cot *= np.divide(max_cot, big, out=np.ones_like(big), where=over)
     return cot
 
 

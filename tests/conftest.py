@@ -1,0 +1,54 @@
+"""Shared fixtures: the real head CT surfaces (tests/support/ct.py), cached on disk.
+
+A test that needs the CT fails (it does not skip) when the file cannot be found: run
+scripts/fetch_test_data.sh, or the whole suite through scripts/run_tests.sh.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+_ROOT = Path(__file__).resolve().parents[1]
+if str(_ROOT) not in sys.path:  # `tests.support` must import however pytest is started
+    sys.path.insert(0, str(_ROOT))
+
+from tests.support import ct  # noqa: E402
+
+#: The face test surface: outer skin (enclosed air filled), cropped 60 mm behind the nose
+#: tip, marching-cubes step 1: about 28k vertices, one outer boundary.
+FACE_PARAMS = dict(step_size=1, depth=60.0, outer_only=True)
+
+
+def _need_ct(build):
+    try:
+        ct.ct_path()  # the file itself must be there, even when the meshes are cached
+        return build()
+    except ct.CTDataMissing as exc:
+        pytest.fail(str(exc), pytrace=False)
+
+
+@pytest.fixture(scope="session")
+def ct_skin():
+    """Whole-head skin at -300 HU, step 2 (~39.5k vertices), largest clean component."""
+    return _need_ct(lambda: ct.ct_skin(2))
+
+
+@pytest.fixture(scope="session")
+def ct_bone():
+    """Skull at +300 HU, step 2, largest clean component."""
+    return _need_ct(lambda: ct.ct_bone(2))
+
+
+@pytest.fixture(scope="session")
+def ct_face():
+    """Open face mesh from the CT skin (outer surface), >= 20k vertices, mm, product frame."""
+    return _need_ct(lambda: ct.ct_face(**FACE_PARAMS))
+
+
+@pytest.fixture(scope="session")
+def ct_face_with_cavities():
+    """The same crop of the plain iso-surface: nasal airway and sinus walls included."""
+    return _need_ct(lambda: ct.ct_face(step_size=1, depth=60.0, outer_only=False))
