@@ -31,7 +31,9 @@ except ImportError:  # pragma: no cover - exercised when the wheel is missing
 #: at 43k unknowns; even at 173k; CHOLMOD ahead beyond, and at half the memory).
 SUPERLU_MAX_N = 120_000
 
-_SYMMETRIC = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+# narrow panels and wider relaxed supernodes: 0.155 s instead of 0.19 s at 42k unknowns
+_SYMMETRIC = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True), panel_size=4,
+                  relax=16)
 
 
 def backend_name(n: int | None = None) -> str:

@@ -27,10 +27,11 @@ def corner_cotangents(mesh: TriMesh, max_cot: float | None = MAX_COT) -> np.ndar
     """
     if max_cot is not None and not max_cot > 0:
         raise ValueError("max_cot must be positive or None")
-    p = mesh.vertices[mesh.faces]
-    u = p[:, NEXT] - p
-    w = p[:, PREV] - p
-    dot = np.einsum("fkc,fkc->fk", u, w)
+    e = mesh.corner_edge_vectors  # e_k runs from corner k+1 to corner k+2
+    e0, e1, e2 = e[:, 0], e[:, 1], e[:, 2]
+    # the angle at corner k lies between e_{k+2} (k -> k+1) and -e_{k+1} (k -> k+2)
+    dot = -np.stack([np.einsum("fc,fc->f", e2, e1), np.einsum("fc,fc->f", e0, e2),
+                     np.einsum("fc,fc->f", e1, e0)], axis=1)
     twice_area = 2.0 * mesh.face_areas[:, None]
     cot = np.divide(dot, twice_area, out=np.zeros_like(dot), where=twice_area > 0)
     if max_cot is not None:
