@@ -116,10 +116,44 @@ def find_nose_tip(mesh: TriMesh, frame: Frame, *, central_fraction: float = 0.2,
     radius = smooth_fraction * width
     h = smoothed_height(mesh, frame, radius)
     cand = np.flatnonzero(ok)
-    peak = cand[np.argmax(h[cand])]
+    peak = _argmax_stable(cand, h[cand], mesh.bbox_diagonal)
     # the smoothed peak locates the tip; the most forward vertex right there is the tip
     near = cand[np.linalg.norm(p[cand] - p[peak], axis=1) <= radius]
-    return int(near[np.argmax(p[near] @ frame.forward)])
+    return _argmax_stable(near, p[near] @ frame.forward, mesh.bbox_diagonal)
+
+
+def _argmax_stable(idx: np.ndarray, values: np.ndarray, scale: float) -> int:
+    """The index with the largest value; ties (within rounding, 1e-9 x scale) go to the
+    smallest index, so a rotated copy of a mesh picks the same vertex."""
+    top = values >= values.max() - 1e-9 * scale
+    return int(idx[top].min())
+
+
+def refine_nose_tip(mesh: TriMesh, frame: Frame, vertex: int, radius: float | None = None
+                    ) -> SurfacePoints:
+    """The nose tip as a surface point (1,) between vertices: the apex of a quadratic
+    height h(u, v) (forward coordinate over the right/up plane) fitted to the vertices
+    within `radius` mm of `vertex` (default 4 mean edge lengths), snapped to the surface.
+    A vertex-only tip jumps by an edge between two near-equal vertices (after remeshing or
+    a little noise) and takes the whole network with it; the apex moves smoothly."""
+    p = mesh.vertices
+    r = 4.0 * mesh.mean_edge_length if radius is None else radius
+    near = np.flatnonzero(np.linalg.norm(p - p[vertex], axis=1) <= r)
+    if near.size < 8:
+        return SurfacePoints.at_vertices(mesh, [vertex])
+    d = p[near] - p[vertex]
+    u, v, h = d @ frame.right, d @ frame.up, d @ frame.forward
+    a = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=1)
+    c, *_ = np.linalg.lstsq(a, h, rcond=None)
+    hess = np.array([[2 * c[0], c[1]], [c[1], 2 * c[2]]])
+    if np.any(np.linalg.eigvalsh(hess) >= 0):  # not a peak: keep the vertex
+        return SurfacePoints.at_vertices(mesh, [vertex])
+    uv = np.linalg.solve(hess, -c[3:5])
+    if np.hypot(*uv) > r:
+        return SurfacePoints.at_vertices(mesh, [vertex])
+    hh = c[:5] @ [uv[0] ** 2, uv[0] * uv[1], uv[1] ** 2, uv[0], uv[1]] + c[5]
+    apex = p[vertex] + uv[0] * frame.right + uv[1] * frame.up + hh * frame.forward
+    return snap_point(mesh, apex)
 
 
 def snap_point(mesh: TriMesh, point: np.ndarray) -> SurfacePoints:
@@ -270,7 +304,10 @@ def prepare_face(mesh: TriMesh, frame: Frame | None = None,
         keep = int(np.argmin(np.linalg.norm(mesh.vertices - tip_xyz, axis=1)))
     rep = clean_for_geodesics(mesh, keep_vertex=keep)
     m = rep.mesh
-    tip = as_source(m, tip_xyz) if tip_xyz is not None else as_source(m, find_nose_tip(m, frame))
+    if tip_xyz is not None:
+        tip = as_source(m, tip_xyz)
+    else:
+        tip = refine_nose_tip(m, frame, find_nose_tip(m, frame))
 
     is_head = not m.boundary_loops or backward_area_fraction(m, frame) > 0.1
     if is_head:

@@ -95,12 +95,15 @@ def face_height(x: np.ndarray, z: np.ndarray) -> np.ndarray:
     return h
 
 
-def face_surface(spacing: float = 1.5, width: float = 140.0, height: float = 180.0) -> TriMesh:
+def face_surface(spacing: float = 1.5, width: float = 140.0, height: float = 180.0,
+                 jitter: float = 0.0, seed: int = 0) -> TriMesh:
     """The stylised face of `face_height` as an open mesh in the product frame: x right,
-    -y forward, z up; nose tip at (0, -h(0, 0), 0). Oval outline; ~spacing mm edges."""
+    -y forward, z up; nose tip at (0, -h(0, 0), 0). Oval outline; ~spacing mm edges.
+    `jitter` moves the grid vertices randomly by that fraction of the spacing before the
+    height is evaluated: the same surface, another triangulation."""
     nx = round(width / spacing) + 1
     nz = round(height / spacing) + 1
-    g = grid_patch(nx, nz, (width, height))
+    g = grid_patch(nx, nz, (width, height), jitter=jitter, seed=seed)
     x = g.vertices[:, 0] - width / 2
     z = g.vertices[:, 1] - height / 2 + 5.0
     v = np.stack([x, -face_height(x, z), z], axis=1)

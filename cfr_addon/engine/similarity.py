@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mesh import TriMesh
+from .mesh import SurfacePoints, TriMesh
 from .proximity import ClosestPoint
 from .regions import REGIONS
 
@@ -136,16 +136,16 @@ def deviation_stats(d: np.ndarray, area: np.ndarray) -> DeviationStats:
 
 
 def signed_distance(points: np.ndarray, surface: TriMesh,
-                    query: ClosestPoint | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    query: ClosestPoint | None = None) -> tuple[np.ndarray, SurfacePoints]:
     """Signed distance (N,) mm from points (N, 3) to the surface (positive on the side its
-    outward normals point to) and the (N, 3) closest points."""
+    outward normals point to) and the closest surface points (N,)."""
     query = ClosestPoint(surface) if query is None else query
     pts, dist = query.query(points)
     cp = pts.xyz(surface)
     normal = pts.interpolate(surface, surface.vertex_normals)
     side = np.einsum("nc,nc->n", np.asarray(points) - cp, normal)
     # on the surface itself the side is meaningless; elsewhere it decides the sign
-    return np.where(side < 0, -dist, dist), cp
+    return np.where(side < 0, -dist, dist), pts
 
 
 def deviation_map(reconstruction: TriMesh, original: TriMesh,
@@ -153,7 +153,13 @@ def deviation_map(reconstruction: TriMesh, original: TriMesh,
     """Deviation of every reconstructed vertex from the original surface, with statistics
     overall and per region (labels (V_recon,) region indices, -1 = none)."""
     d, _ = signed_distance(reconstruction.vertices, original)
-    area = reconstruction.vertex_areas
+    return deviation_from(d, reconstruction.vertex_areas, labels)
+
+
+def deviation_from(d: np.ndarray, area: np.ndarray, labels: np.ndarray | None = None
+                   ) -> Deviation:
+    """Statistics of signed distances d (V,) mm at vertices with areas (V,) mm^2, overall
+    and per region (labels (V,), -1 = none)."""
     overall = deviation_stats(d, area)
     by_region: dict[str, DeviationStats | None] = {}
     for k, name in enumerate(REGIONS):

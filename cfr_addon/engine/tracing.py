@@ -591,7 +591,9 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
     steps with one tridiagonal solve for all paths at once (scipy.linalg.solve_banded) and a
     per-path backtracking line search. Descent alone leaves paths up to a few percent too
     long where the field is poor (behind holes, near the boundary); this removes most of it.
-    Segment lengths are smoothed as sqrt(|d|^2 + eps^2), eps = 1e-4 mean edge lengths.
+    Segment lengths are smoothed as sqrt(|d|^2 + eps^2), eps = 1e-3 mean edge lengths (with
+    1e-4 the crossings that meet at a vertex stall Newton and rotated copies of a mesh end
+    0.01 mm apart; with 1e-3 it converges in ~20 steps to 1e-9 mm).
     """
     if not paths:
         return paths
@@ -633,7 +635,7 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
     var_of = np.full(n, -1, dtype=np.int64)
     var_of[fi] = np.arange(fi.size)
     segv = pid[1:] == pid[:-1]  # segment k joins points k and k+1
-    eps2 = (1e-4 * mesh.mean_edge_length) ** 2
+    eps2 = (1e-3 * mesh.mean_edge_length) ** 2
     n_paths = len(paths)
 
     def positions(tv: np.ndarray) -> np.ndarray:
@@ -645,6 +647,35 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
         d = p[1:] - p[:-1]
         seg_len = np.sqrt(np.einsum("kc,kc->k", d, d) + eps2) * segv
         return np.bincount(pid[1:], seg_len, n_paths)
+
+    prev_of = np.where(fi > 0, fi - 1, 0)
+    next_of = np.where(fi < n - 1, fi + 1, n - 1)
+    parity_of = np.arange(fi.size) % 2
+    e_len = np.sqrt(ee[ok])
+    e_dir = e / e_len[:, None]
+
+    def sweep(tv: np.ndarray, parity: int) -> np.ndarray:
+        """Move every crossing of this parity to the point of its edge that minimises the
+        distance to its two neighbours: unfold them onto opposite sides of the edge's line
+        (distance to points of a line is unchanged by rotating about it) and cut."""
+        p = positions(tv)
+        sel = parity_of == parity
+        k = fi[sel]
+        aa, dd, ln_e = a[sel], e_dir[sel], e_len[sel]
+        out = tv.copy()
+        s_par = []
+        for nb in (prev_of[sel], next_of[sel]):
+            rel = p[nb] - aa
+            along = np.einsum("kc,kc->k", rel, dd)
+            off = np.linalg.norm(rel - along[:, None] * dd, axis=1)
+            s_par.append((along, off))
+        (s1, r1), (s2, r2) = s_par
+        den = r1 + r2
+        best = np.where(den > 0, s1 + (s2 - s1) * r1 / np.where(den > 0, den, 1.0),
+                        0.5 * (s1 + s2))
+        same_path = (pid[prev_of[sel]] == pid[k]) & (pid[next_of[sel]] == pid[k])
+        out[sel] = np.where(same_path, np.clip(best / ln_e, 0.0, 1.0), tv[sel])
+        return out
 
     pos = positions(t)
     cur = lengths(pos)
@@ -674,7 +705,7 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
         off = np.zeros(fi.size)
         c = np.flatnonzero(nxt >= 0)
         off[c] = -quad(e[c], e[nxt[c]], fi[c])
-        active = ((t <= 0) & (g > 0)) | ((t >= 1) & (g < 0))
+        active = ((t <= 1e-6) & (g > 0)) | ((t >= 1 - 1e-6) & (g < 0))  # epsilon-active
         diag = np.where(active, 1.0, diag + 1e-12 * ee[ok] / mesh.mean_edge_length)
         rhs = np.where(active, 0.0, -g)
         off_ok = off * ~active * ~active[np.maximum(nxt, 0)] * (nxt >= 0)
@@ -691,10 +722,16 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
             take = better[pid[fi]]
             best_t = np.where(take, tt, best_t)
             best_len = np.where(better, ll, best_len)
-        gain = cur - best_len
-        t, cur = best_t, best_len
+        t = best_t
+        # Clipped Newton steps can stall at the bounds; exact one-variable minimisations
+        # (odd then even crossings, the others fixed) always descend and unstick them.
+        for parity in (0, 1):
+            t = sweep(t, parity)
         pos = positions(t)
-        if gain.max() <= 1e-10 * max(float(cur.max()), 1.0):
+        new_len = lengths(pos)
+        gain = cur - new_len
+        cur = new_len
+        if gain.max() <= 1e-12 * max(float(cur.max()), 1.0):
             break
 
     out = []

@@ -1,0 +1,180 @@
+"""Evaluate a reconstructed face against the original: the evaluation paper end to end.
+
+For each face: repair (and crop a whole head), nose tip and mid-brow, the geodesic network,
+principal curvatures and the shape index, and each network vertex's feature (shape index
+averaged over its nearest vertex, 1-ring and 2-ring, weights 100/10/1). Then one region
+label per network vertex (automatic from the original's geodesic polar coordinates, or the
+user's per-vertex labels), the global and six local similarities, and the deviation map of
+the reconstruction from the original with per-region statistics.
+
+Both faces are analysed with the same physical curvature scale (mm), so faces meshed at
+different resolutions are compared like for like.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .curvature import RADIUS, RING_WEIGHTS, SMOOTHING, Curvature, network_features
+from .curvature import principal_curvatures as _principal_curvatures
+from .geodesic import DistanceField, HeatGeodesics
+from .landmarks import FaceSetup, Frame, prepare_face
+from .mesh import TriMesh
+from .network import N_GEODESICS, N_ISO, GeodesicNetwork, geodesic_network
+from .proximity import closest_points
+from .regions import (
+    UNLABELLED,
+    RegionLayout,
+    network_regions,
+    transfer_labels,
+    vertex_regions,
+)
+from .similarity import (
+    Deviation,
+    Similarity,
+    compare_features,
+    deviation_from,
+    signed_distance,
+)
+
+
+@dataclass(frozen=True)
+class FaceAnalysis:
+    """One face, ready to compare: its setup, field, network, curvature, features (m, n)
+    and size (tip to mid-brow geodesic distance, mm)."""
+
+    setup: FaceSetup
+    field: DistanceField
+    network: GeodesicNetwork
+    curvature: Curvature
+    features: np.ndarray
+    scale_mm: float
+    seconds: dict = field(default_factory=dict)
+
+    @property
+    def mesh(self) -> TriMesh:
+        return self.setup.mesh
+
+
+def analyse_face(mesh: TriMesh, *, frame: Frame | None = None,
+                 nose_tip: int | np.ndarray | None = None, mid_brow: np.ndarray | None = None,
+                 crop_radius: float | None = None, n_geodesics: int = N_GEODESICS,
+                 n_iso: int = N_ISO, curvature_radius_mm: float | None = None,
+                 smoothing_mm: float | None = None,
+                 ring_weights: tuple[float, ...] = RING_WEIGHTS) -> FaceAnalysis:
+    """Network, shape index and network features of one face (mm). The curvature fit
+    radius and tensor smoothing are in mm (default: curvature.RADIUS and .SMOOTHING mean
+    edge lengths of this mesh)."""
+    t = {}
+    t0 = time.perf_counter()
+    setup = prepare_face(mesh, frame, nose_tip=nose_tip, mid_brow=mid_brow,
+                         crop_radius=crop_radius)
+    m = setup.mesh
+    t["setup"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solver = HeatGeodesics(m)
+    fld = solver.field(setup.nose_tip)
+    net = geodesic_network(m, setup.nose_tip, setup.mid_brow, n_geodesics=n_geodesics,
+                           n_iso=n_iso, solver=solver)
+    t["network"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    h = m.mean_edge_length
+    radius = RADIUS if curvature_radius_mm is None else max(curvature_radius_mm / h, 1.5)
+    smoothing = SMOOTHING if smoothing_mm is None else smoothing_mm / h
+    curv = _principal_curvatures(m, radius=radius, smoothing=smoothing)
+    feats = network_features(m, curv.shape_index, net.vertex.ravel(),
+                             weights=ring_weights).reshape(net.shape)
+    pts, _ = closest_points(m, setup.mid_brow[None])
+    scale = float(pts.interpolate(m, fld.values)[0])
+    t["features"] = time.perf_counter() - t0
+    return FaceAnalysis(setup, fld, net, curv, feats, scale, t)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The comparison. labels (m, n) one region per network vertex; vertex_labels (V,) on
+    the reconstruction's analysed mesh; deviation of its vertices from the original (mm);
+    si_difference (V,) reconstruction minus original shape index at the closest point."""
+
+    original: FaceAnalysis
+    reconstruction: FaceAnalysis
+    labels: np.ndarray
+    label_source: str
+    similarity: Similarity
+    vertex_labels: np.ndarray
+    deviation: Deviation
+    si_difference: np.ndarray
+    seconds: dict
+
+    def summary(self) -> dict:
+        """JSON-ready numbers."""
+        dev = self.deviation
+        return {
+            "similarity": self.similarity.to_dict(),
+            "labels_from": self.label_source,
+            "deviation_mm": {"overall": dev.overall.to_dict(),
+                             "by_region": {k: (None if v is None else v.to_dict())
+                                           for k, v in dev.by_region.items()}},
+            "shape_index_difference": {
+                "mean": float(np.mean(self.si_difference)),
+                "mean_abs": float(np.mean(np.abs(self.si_difference)))},
+            "network": {"shape": list(self.labels.shape),
+                        "d_min_mm": [self.original.network.d_min,
+                                     self.reconstruction.network.d_min],
+                        "scale_mm": [self.original.scale_mm, self.reconstruction.scale_mm]},
+            "seconds": self.seconds,
+        }
+
+
+def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None = None,
+             original_nose_tip: int | np.ndarray | None = None,
+             reconstruction_nose_tip: int | np.ndarray | None = None,
+             user_labels: np.ndarray | None = None, layout: RegionLayout | None = None,
+             n_geodesics: int = N_GEODESICS, n_iso: int = N_ISO,
+             crop_radius: float | None = None) -> Evaluation:
+    """Compare `reconstruction` with `original` (both mm, in the same frame).
+
+    user_labels: optional (V,) region index per vertex of the ORIGINAL input mesh (-1 for
+    none), e.g. from Blender's CFR_* vertex groups; network vertices whose nearest vertex
+    has no label fall back to the automatic layout.
+    """
+    frame = Frame.blender_front() if frame is None else frame
+    t0 = time.perf_counter()
+    a = analyse_face(original, frame=frame, nose_tip=original_nose_tip,
+                     n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius)
+    h = a.mesh.mean_edge_length
+    b = analyse_face(reconstruction, frame=frame, nose_tip=reconstruction_nose_tip,
+                     n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius,
+                     curvature_radius_mm=RADIUS * h, smoothing_mm=SMOOTHING * h)
+    t_faces = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    auto = network_regions(a.network.angles, a.network.radii, a.scale_mm, layout)
+    source = "automatic"
+    labels = auto
+    if user_labels is not None:
+        ul = np.asarray(user_labels, dtype=np.int64)
+        if ul.shape != (original.n_vertices,):
+            raise ValueError(f"user labels must have one entry per original vertex "
+                             f"({original.n_vertices}), got {ul.shape}")
+        on_mesh = ul[a.setup.vertex_map]
+        labels = transfer_labels(on_mesh, a.network.vertex, auto)
+        source = "user" if (on_mesh[a.network.vertex] != UNLABELLED).all() else "user+automatic"
+    sim = compare_features(a.features, b.features, labels)
+    t_sim = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    orig_vl = vertex_regions(a.mesh, a.field, a.network.tangent, a.scale_mm, layout)
+    if user_labels is not None:
+        orig_vl = np.where(on_mesh != UNLABELLED, on_mesh, orig_vl)
+    d, pts = signed_distance(b.mesh.vertices, a.mesh)
+    recon_vl = orig_vl[pts.nearest_vertex(a.mesh)]
+    dev = deviation_from(d, b.mesh.vertex_areas, recon_vl)
+    si_diff = b.curvature.shape_index - pts.interpolate(a.mesh, a.curvature.shape_index)
+    t_dev = time.perf_counter() - t0
+    seconds = {"faces": t_faces, "similarity": t_sim, "deviation": t_dev,
+               "original": a.seconds, "reconstruction": b.seconds}
+    return Evaluation(a, b, labels, source, sim, recon_vl, dev, si_diff, seconds)

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from cfr_addon.engine.evaluation import analyse_face, evaluate
+from cfr_addon.engine.landmarks import Frame
+from cfr_addon.engine.regions import NOSE, REGIONS
+from cfr_addon.engine.shapes import face_surface
+
+
+@pytest.fixture(scope="module")
+def face():
+    return face_surface(1.2)
+
+
+def bumps(mesh, spec):
+    """Move vertices forward (-Y) by Gaussian bumps [(x, z, sigma, mm), ...]."""
+    x, z = mesh.vertices[:, 0], mesh.vertices[:, 2]
+    dy = sum(a * np.exp(-((x - cx) ** 2 + (z - cz) ** 2) / s**2) for cx, cz, s, a in spec)
+    return mesh.with_vertices(mesh.vertices - np.c_[0 * x, dy, 0 * x])
+
+
+def test_identical_faces_score_one_everywhere(face):
+    e = evaluate(face, face)
+    assert e.similarity.global_ == pytest.approx(1.0, abs=1e-12)
+    assert all(v == pytest.approx(1.0, abs=1e-12) for v in e.similarity.local.values())
+    assert sum(e.similarity.counts.values()) == e.labels.size == 36 * 20
+    assert np.abs(e.deviation.signed_mm).max() < 1e-9
+    assert e.deviation.overall.share_within["1.0"] == 1.0
+    assert np.abs(e.si_difference).max() < 1e-9
+    s = e.summary()
+    assert s["labels_from"] == "automatic" and set(s["similarity"]["local"]) == set(REGIONS)
+
+
+def test_a_rigidly_moved_copy_scores_one(face):
+    q, _ = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))
+    rot = q * np.sign(np.linalg.det(q))
+    moved = face.with_vertices(face.vertices @ rot.T + [5.0, -8.0, 3.0])
+    a = analyse_face(face, frame=Frame.blender_front())
+    b = analyse_face(moved, frame=Frame.blender_front().rotated(rot))
+    np.testing.assert_allclose(a.features, b.features, atol=1e-6)
+    from cfr_addon.engine.similarity import abs_pearson
+    assert abs_pearson(a.features, b.features) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_a_remeshed_copy_scores_at_least_095(face):
+    for spacing, seed in ((1.0, 1), (1.45, 2)):  # about +45 % and -30 % vertices
+        other = face_surface(spacing, jitter=0.3, seed=seed)
+        assert 0.6 < other.n_vertices / face.n_vertices < 1.6
+        e = evaluate(face, other)
+        assert e.similarity.global_ >= 0.95, (spacing, e.similarity.global_)
+        assert abs(e.deviation.overall.mean_mm) < 0.05
+
+
+def test_noise_lowers_similarity_gracefully(face):
+    rng = np.random.default_rng(0)
+    scores = []
+    for sigma in (0.05, 0.2, 0.5):
+        noisy = face.with_vertices(face.vertices + face.vertex_normals
+                                   * rng.normal(0, sigma, (face.n_vertices, 1)))
+        scores.append(evaluate(face, noisy).similarity.global_)
+    assert scores[0] > 0.99 and scores[0] > scores[1] > scores[2] > 0.5, scores
+
+
+def test_different_faces_score_lower_than_a_slightly_deformed_copy(face):
+    slight = bumps(face, [(20, 10, 15, 0.8), (-25, -30, 12, -0.6)])
+    other = bumps(face, [(0, 0, 10, 8.0), (-32, 30, 12, 6.0), (32, 30, 12, 6.0),
+                         (0, -45, 15, -5.0), (40, 0, 15, -4.0), (-40, 0, 15, -4.0)])
+    e_slight, e_other = evaluate(face, slight), evaluate(face, other)
+    assert e_slight.similarity.global_ > e_other.similarity.global_ + 0.1
+    assert e_slight.deviation.overall.rms_mm < e_other.deviation.overall.rms_mm
+
+
+def test_user_labels_replace_the_automatic_ones(face):
+    labels = np.full(face.n_vertices, NOSE)
+    e = evaluate(face, face, user_labels=labels)
+    assert e.label_source == "user" and (e.labels == NOSE).all()
+    assert e.similarity.counts["nose"] == e.labels.size
+    assert e.similarity.local["eyes"] is None and "0 network vertices" in e.similarity.reasons[
+        "eyes"]
+    partial = np.full(face.n_vertices, -1)
+    e2 = evaluate(face, face, user_labels=partial)
+    assert e2.label_source == "user+automatic"
+    with pytest.raises(ValueError, match="one entry per original vertex"):
+        evaluate(face, face, user_labels=labels[:-1])
