@@ -1,0 +1,354 @@
+#!/usr/bin/env python3
+"""Benchmark: heat-method geodesic distance, ours against potpourri3d and libigl, with exact
+polyhedral geodesics (pygeodesic, MMP) as the accuracy reference.
+
+Meshes: the real head CT's outer face (tests/support/ct.py, cropped 90 mm behind the nose
+tip, ~42k vertices) and its midpoint subdivisions (~166k, ~664k): the same surface, finer.
+Source: the nose tip (the product's source). For each implementation and mesh it times the
+precomputation (operators + factorisations) and one distance solve, in a child process of
+its own so that peak memory (VmHWM, C extensions included) belongs to that implementation;
+up to 200k vertices each is run 3 times and the least time kept (the machine is shared).
+
+    .venv/bin/python scripts/bench_geodesics.py [--quick] [--json PATH] [--sweep]
+
+--quick: the smallest mesh only (under a minute). --json: the records of the design's
+benchmark convention. --sweep: instead, the accuracy table over time step, boundary
+condition and cotangent cap behind the defaults (docs/geodesics.md).
+
+To add a case (e.g. the full network): write a function `job_x(mesh, source) -> Result`
+below and add it to JOBS; each entry of Result.seconds becomes one record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cfr_addon.engine.mesh import TriMesh  # noqa: E402
+
+CACHE = ROOT / ".cache" / "bench"
+DISC = 3.0  # errors outside a disc of 3 mean edge lengths around the source
+EXACT_MAX_N = 200_000  # pygeodesic: ~50 s and ~1.8 GB per source at 160k; skipped above
+REPEAT_MAX_N = 200_000  # meshes up to this size are timed 3 times (least kept), larger once
+
+
+# ----------------------------------------------------------------------- meshes
+def bench_meshes(quick: bool) -> dict[str, callable]:
+    """name -> builder of the benchmark meshes, smallest first."""
+    from cfr_addon.engine.shapes import subdivide_midpoint
+    from tests.support import ct
+
+    def face() -> TriMesh:
+        return ct.ct_face(step_size=1, depth=90.0, outer_only=True)
+
+    out = {"ct_face_42k": face}
+    if not quick:
+        out["ct_face_166k"] = lambda: subdivide_midpoint(face())
+        out["ct_face_664k"] = lambda: subdivide_midpoint(subdivide_midpoint(face()))
+    return out
+
+
+def nose_tip(mesh: TriMesh) -> int:
+    return int(np.argmin(mesh.vertices[:, 1]))
+
+
+# ------------------------------------------------------------------------ jobs
+@dataclass
+class Result:
+    """What a job measured: seconds per case, the distance field (V,) if it made one,
+    and notes to print."""
+
+    impl: str
+    seconds: dict[str, float]
+    distance: np.ndarray | None = None
+    notes: dict = field(default_factory=dict)
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def job_cfr(mesh: TriMesh, source: int) -> Result:
+    from cfr_addon.engine.geodesic import HeatGeodesics
+
+    mesh = TriMesh(mesh.vertices, mesh.faces)  # topology is computed inside the timing
+    solver, t_pre = _timed(lambda: HeatGeodesics(mesh))
+    f, t_solve = _timed(lambda: solver.field(source))
+    return Result("cfr", {"precompute": t_pre, "distance": t_solve}, f.values,
+                  {"backend": solver.backend, "underflow_faces": f.n_underflow_faces,
+                   "t_factor": solver.t_factor, "boundary": solver.boundary})
+
+
+def job_potpourri3d(mesh: TriMesh, source: int) -> Result:
+    import potpourri3d as pp3d
+
+    v, f = np.ascontiguousarray(mesh.vertices), np.ascontiguousarray(mesh.faces)
+    solver, t_pre = _timed(lambda: pp3d.MeshHeatMethodDistanceSolver(v, f))
+    d, t_solve = _timed(lambda: solver.compute_distance(source))
+    return Result("potpourri3d", {"precompute": t_pre, "distance": t_solve}, d,
+                  {"settings": "defaults: t_coef=1, use_robust=True"})
+
+
+def job_libigl(mesh: TriMesh, source: int) -> Result:
+    import igl
+
+    v, f = np.ascontiguousarray(mesh.vertices), np.ascontiguousarray(mesh.faces)
+
+    def pre():
+        data = igl.HeatGeodesicsData()
+        igl.heat_geodesics_precompute(v, f, data)
+        return data
+
+    data, t_pre = _timed(pre)
+    d, t_solve = _timed(lambda: igl.heat_geodesics_solve(data, np.array([source])))
+    return Result("libigl", {"precompute": t_pre, "distance": t_solve}, d,
+                  {"settings": "defaults: t = h^2, no intrinsic Delaunay"})
+
+
+def job_pygeodesic(mesh: TriMesh, source: int) -> Result:
+    import pygeodesic.geodesic as pgd
+
+    v = np.ascontiguousarray(mesh.vertices)
+    f = np.ascontiguousarray(mesh.faces, dtype=np.int32)
+    alg, t_pre = _timed(lambda: pgd.PyGeodesicAlgorithmExact(v, f))
+    (d, _), t_solve = _timed(lambda: alg.geodesicDistances(np.array([source]), None))
+    d = np.where(d > 1e99, np.inf, d)
+    return Result("pygeodesic", {"precompute": t_pre, "distance": t_solve}, d,
+                  {"settings": "exact MMP (the reference)"})
+
+
+JOBS = {"cfr": job_cfr, "potpourri3d": job_potpourri3d, "libigl": job_libigl,
+        "pygeodesic": job_pygeodesic}
+PEERS = ("potpourri3d", "libigl")
+
+
+def peak_mb() -> float | None:
+    """This process's peak resident memory, MB (VmHWM; ru_maxrss where /proc is missing)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    try:
+        import resource
+
+        r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return r / (1024.0 * 1024.0) if sys.platform == "darwin" else r / 1024.0
+    except (ImportError, OSError):
+        return None
+
+
+def child(job: str, mesh_file: Path, source: int, out: Path, repeat: int) -> None:
+    """Run one job `repeat` times in this (fresh) process, keep the least time of each case
+    (the machine is shared: the least is the closest to what the code costs), and write the
+    result next to `out`."""
+    with np.load(mesh_file, allow_pickle=False) as z:
+        mesh = TriMesh(z["vertices"], z["faces"])
+    base = peak_mb()
+    res = JOBS[job](mesh, source)
+    for _ in range(repeat - 1):
+        again = JOBS[job](mesh, source)
+        res.seconds = {k: min(v, again.seconds[k]) for k, v in res.seconds.items()}
+    info = {"impl": res.impl, "seconds": res.seconds, "notes": res.notes,
+            "peak_mb": peak_mb(), "base_mb": base}
+    if res.distance is not None:
+        np.save(out.with_suffix(".npy"), np.asarray(res.distance, dtype=np.float64))
+    out.write_text(json.dumps(info))
+
+
+def run_child(job: str, mesh_file: Path, source: int, tag: str,
+              repeat: int = 1) -> dict | None:
+    out = CACHE / f"{tag}_{job}.json"
+    out.unlink(missing_ok=True)
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", job,
+           "--mesh-file", str(mesh_file), "--source", str(source), "--out", str(out),
+           "--repeat", str(repeat)]
+    p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if p.returncode != 0 or not out.is_file():
+        msg = (p.stderr.strip().splitlines() or ["no output"])[-1]
+        print(f"  {job}: failed ({msg})", flush=True)
+        return None
+    info = json.loads(out.read_text())
+    npy = out.with_suffix(".npy")
+    info["distance"] = np.load(npy) if npy.is_file() else None
+    return info
+
+
+# -------------------------------------------------------------------- accuracy
+def rel_errors(d: np.ndarray, exact: np.ndarray, h: float) -> tuple[float, float]:
+    keep = np.isfinite(exact) & (exact > DISC * h)
+    e = np.abs(d[keep] - exact[keep]) / exact[keep]
+    return float(e.mean()), float(e.max())
+
+
+def exact_reference(name: str, mesh_file: Path, source: int, n: int) -> dict | None:
+    """pygeodesic's distances, cached by mesh and source (they take minutes at 166k)."""
+    cached = CACHE / f"exact_{name}_{source}.npz"
+    if cached.is_file():
+        with np.load(cached, allow_pickle=False) as z:
+            return {"distance": z["d"], "seconds": {"distance": float(z["t"])},
+                    "peak_mb": float(z["peak"]), "cached": True}
+    info = run_child("pygeodesic", mesh_file, source, name)
+    if info is not None and info["distance"] is not None:
+        np.savez(cached, d=info["distance"], t=info["seconds"]["distance"],
+                 peak=info["peak_mb"] or np.nan)
+    return info
+
+
+# ------------------------------------------------------------------------ main
+def bench(quick: bool) -> list[dict]:
+    CACHE.mkdir(parents=True, exist_ok=True)
+    records: list[dict] = []
+    for name, build in bench_meshes(quick).items():
+        mesh = build()
+        h = mesh.mean_edge_length
+        src = nose_tip(mesh)
+        mesh_file = CACHE / f"mesh_{name}.npz"
+        np.savez(mesh_file, vertices=mesh.vertices, faces=mesh.faces)
+        n = mesh.n_vertices
+        print(f"\n== {name}: {n} vertices, {mesh.n_faces} faces, h = {h:.3f} mm, "
+              f"source = nose tip (vertex {src}); load {os.getloadavg()[0]:.2f}", flush=True)
+        exact = None
+        if n <= EXACT_MAX_N:
+            ex = exact_reference(name, mesh_file, src, n)
+            if ex is not None:
+                exact = ex["distance"]
+                tag = " (cached)" if ex.get("cached") else ""
+                print(f"  exact reference: pygeodesic {ex['seconds']['distance']:.1f} s, "
+                      f"peak {ex['peak_mb']:.0f} MB{tag}", flush=True)
+                records.append(_record(f"{name}:distance", "pygeodesic", n,
+                                       ex["seconds"]["distance"], ex["peak_mb"], 0.0, 0.0))
+        else:
+            print(f"  exact reference skipped above {EXACT_MAX_N} vertices (pygeodesic "
+                  "would need minutes and several GB): no errors at this size", flush=True)
+        repeat = 3 if n <= REPEAT_MAX_N else 1
+        for job in ("cfr", *PEERS):
+            info = run_child(job, mesh_file, src, name, repeat)
+            if info is None:
+                continue
+            err = (None, None)
+            if exact is not None and info["distance"] is not None:
+                err = rel_errors(info["distance"], exact, h)
+            for case, sec in info["seconds"].items():
+                e = err if case == "distance" else (None, None)
+                records.append(_record(f"{name}:{case}", info["impl"], n, sec,
+                                       info["peak_mb"], *e))
+            if len(info["seconds"]) > 1:
+                records.append(_record(f"{name}:total", info["impl"], n,
+                                       sum(info["seconds"].values()), info["peak_mb"], *err))
+            if info.get("notes"):
+                print(f"  {job}: {info['notes']}", flush=True)
+    return records
+
+
+def _record(case, impl, n, seconds, peak, mean, mx) -> dict:
+    return {"case": case, "impl": impl, "n_vertices": int(n), "seconds": float(seconds),
+            "peak_mb": None if peak is None else float(peak),
+            "mean_rel_error": None if mean is None else float(mean),
+            "max_rel_error": None if mx is None else float(mx)}
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.2f} %"
+
+
+def print_table(records: list[dict]) -> None:
+    ours = {r["case"]: r for r in records if r["impl"] == "cfr"}
+    print("\n| case | impl | vertices | seconds | ours/peer | peak MB | mean rel err | "
+          "max rel err |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in records:
+        mine = ours.get(r["case"])
+        ratio = "-" if mine is None or r["impl"] in ("cfr", "pygeodesic") \
+            else f"{mine['seconds'] / r['seconds']:.2f}"
+        peak = "-" if r["peak_mb"] is None else f"{r['peak_mb']:.0f}"
+        print(f"| {r['case']} | {r['impl']} | {r['n_vertices']} | {r['seconds']:.3f} | "
+              f"{ratio} | {peak} | {_pct(r['mean_rel_error'])} | {_pct(r['max_rel_error'])} |")
+    print("\npeak MB: the child process's high-water mark (Python, numpy and the mesh "
+          "included, ~100-200 MB of it).")
+
+
+# ----------------------------------------------------------------------- sweep
+def sweep() -> None:
+    """Accuracy over t_factor x boundary x max_cot on the test CT face and the smooth
+    synthetic face, 3 sources each (nose tip + 2 random interior vertices)."""
+    from scipy.spatial import cKDTree
+
+    from cfr_addon.engine.geodesic import HeatGeodesics
+    from cfr_addon.engine.shapes import face_surface
+    from tests.support import ct
+
+    CACHE.mkdir(parents=True, exist_ok=True)
+    meshes = {"ct_face_28k": ct.ct_face(step_size=1, depth=60.0, outer_only=True),
+              "ct_face_cavities_43k": ct.ct_face(step_size=1, depth=60.0, outer_only=False),
+              "synthetic_face_24k": face_surface(0.9)}
+    for name, mesh in meshes.items():
+        h = mesh.mean_edge_length
+        rim = cKDTree(mesh.vertices[mesh.boundary_vertex_mask])
+        far = np.flatnonzero(rim.query(mesh.vertices)[0] > 10 * h)
+        rng = np.random.default_rng(0)
+        srcs = [nose_tip(mesh), *(int(s) for s in rng.choice(far, 2, replace=False))]
+        mesh_file = CACHE / f"mesh_{name}.npz"
+        np.savez(mesh_file, vertices=mesh.vertices, faces=mesh.faces)
+        exact = [exact_reference(name, mesh_file, s, mesh.n_vertices)["distance"]
+                 for s in srcs]
+        print(f"\n### {name} ({mesh.n_vertices} vertices, sources {srcs})\n")
+        print("| max_cot | t/h^2 | boundary | mean rel err per source | max rel err per "
+              "source | mean |\n|---|---|---|---|---|---|")
+        for cap in (None, 5e3, 1e2):
+            for tf in (0.5, 1.0, 1.5, 2.0, 3.0, 5.0):
+                for bc in ("neumann", "dirichlet", "average"):
+                    solver = HeatGeodesics(mesh, t_factor=tf, boundary=bc, max_cot=cap)
+                    errs = [rel_errors(solver.distance(s), d, h) for s, d in zip(srcs, exact,
+                                                                              strict=True)]
+                    means = " / ".join(f"{100 * m:.2f}" for m, _ in errs)
+                    maxs = " / ".join(f"{100 * x:.1f}" for _, x in errs)
+                    avg = 100 * np.mean([m for m, _ in errs])
+                    print(f"| {cap} | {tf:g} | {bc} | {means} % | {maxs} % | {avg:.2f} % |",
+                          flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smallest mesh only (< 1 min)")
+    ap.add_argument("--json", type=Path, help="write the records here")
+    ap.add_argument("--sweep", action="store_true", help="accuracy table of the parameters")
+    ap.add_argument("--child", choices=sorted(JOBS), help=argparse.SUPPRESS)
+    ap.add_argument("--mesh-file", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--source", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--repeat", type=int, default=1, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        child(a.child, a.mesh_file, a.source, a.out, max(1, a.repeat))
+        return 0
+    if a.sweep:
+        sweep()
+        return 0
+    print(f"machine load (1/5/15 min): {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
+          f"{os.cpu_count()} cores")
+    records = bench(a.quick)
+    print_table(records)
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(records, indent=1))
+        print(f"\nwrote {len(records)} records to {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
