@@ -1,0 +1,227 @@
+"""Minimal, vectorised triangle-mesh files for cohort folders: PLY (binary little-endian or
+ASCII) and Wavefront OBJ, write and read. Only what cohorts need: vertex positions and
+triangle (or polygon, fan-triangulated) faces; other properties are skipped on reading.
+
+Lives beside the cohort code for now; a general mesh I/O module may take it over.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .mesh import MeshError, TriMesh
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+              "float64": "f8"}
+
+
+def write_ply(path: str | Path, mesh: TriMesh, comment: str = "") -> None:
+    """Binary little-endian PLY with double-precision vertices (exact round trip)."""
+    v = np.ascontiguousarray(mesh.vertices, dtype="<f8")
+    f = mesh.faces
+    head = ["ply", "format binary_little_endian 1.0"]
+    head += [f"comment {line}" for line in comment.splitlines() if line]
+    head += [f"element vertex {len(v)}", "property double x", "property double y",
+             "property double z", f"element face {len(f)}",
+             "property list uchar int vertex_indices", "end_header"]
+    rec = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    rec["n"] = 3
+    rec["i"] = f
+    with open(path, "wb") as fh:
+        fh.write(("\n".join(head) + "\n").encode("ascii"))
+        fh.write(v.tobytes())
+        fh.write(rec.tobytes())
+
+
+def _bad(path, why: str) -> MeshError:
+    return MeshError(f"{Path(path).name}: {why}; re-export it as PLY or OBJ with triangles.")
+
+
+def read_ply(path: str | Path) -> TriMesh:
+    """Read a PLY mesh (binary little/big-endian or ASCII)."""
+    data = Path(path).read_bytes()
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise _bad(path, "not a PLY file (no 'ply' header)")
+    nl = data.find(b"\n", end)
+    header = data[:end].decode("ascii", "replace").splitlines()
+    body = data[nl + 1:]
+    fmt = None
+    elements: list[list] = []  # [name, count, [(prop, dtype) or (prop, count_t, item_t)]]
+    for line in header:
+        w = line.split()
+        if not w:
+            continue
+        if w[0] == "format":
+            fmt = w[1]
+        elif w[0] == "element":
+            elements.append([w[1], int(w[2]), []])
+        elif w[0] == "property" and elements:
+            if w[1] == "list":
+                elements[-1][2].append((w[4], _PLY_TYPES[w[2]], _PLY_TYPES[w[3]]))
+            else:
+                elements[-1][2].append((w[2], _PLY_TYPES[w[1]]))
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise _bad(path, f"unknown PLY format {fmt!r}")
+    if fmt == "ascii":
+        return _read_ply_ascii(path, body, elements)
+    bo = "<" if fmt == "binary_little_endian" else ">"
+    pos = 0
+    verts = faces = None
+    for name, count, props in elements:
+        lists = [p for p in props if len(p) == 3]
+        if not lists:
+            dt = np.dtype([(p[0], bo + p[1]) for p in props])
+            arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
+            pos += dt.itemsize * count
+            if name == "vertex":
+                verts = np.stack([arr["x"], arr["y"], arr["z"]], axis=1).astype(np.float64)
+            continue
+        if name != "face" or len(props) != 1:
+            raise _bad(path, f"element {name!r} with list properties is not supported")
+        _, ct, it = props[0]
+        n0 = np.frombuffer(body, dtype=bo + ct, count=1, offset=pos)
+        if count and n0.size:
+            k = int(n0[0])
+            dt = np.dtype([("n", bo + ct), ("i", bo + it, (k,))])
+            arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
+            if np.all(arr["n"] == k):
+                faces = _fan(arr["i"].astype(np.int64))
+                pos += dt.itemsize * count
+                continue
+        faces, pos = _read_ragged(body, pos, count, bo + ct, bo + it)
+    if verts is None or faces is None:
+        raise _bad(path, "no vertex or face element")
+    return TriMesh(verts, faces)
+
+
+def _read_ragged(body: bytes, pos: int, count: int, ct: str, it: str):
+    """Faces with varying vertex counts. Each record's offset depends on every earlier
+    count, so this walks the records one by one (only for such files, which are rare)."""
+    cs, isz = np.dtype(ct).itemsize, np.dtype(it).itemsize
+    tris = []
+    for _ in range(count):
+        k = int(np.frombuffer(body, dtype=ct, count=1, offset=pos)[0])
+        idx = np.frombuffer(body, dtype=it, count=k, offset=pos + cs).astype(np.int64)
+        pos += cs + k * isz
+        tris.append(_fan(idx[None]))
+    return (np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)), pos
+
+
+def _read_ply_ascii(path, body: bytes, elements) -> TriMesh:
+    lines = body.decode("ascii", "replace").splitlines()
+    at = 0
+    verts = faces = None
+    for name, count, props in elements:
+        chunk = lines[at:at + count]
+        at += count
+        tokens = " ".join(chunk).split()
+        if name == "vertex":
+            names = [p[0] for p in props]
+            if len(tokens) != count * len(names):
+                raise _bad(path, "vertex lines have the wrong number of values")
+            arr = np.array(tokens, dtype=float).reshape(count, len(names))
+            verts = arr[:, [names.index("x"), names.index("y"), names.index("z")]]
+        elif name == "face":
+            k = int(tokens[0]) if tokens else 3
+            if len(tokens) == count * (k + 1):
+                a = np.array(tokens, dtype=np.int64).reshape(count, k + 1)
+                if np.all(a[:, 0] == k):
+                    faces = _fan(a[:, 1:])
+                    continue
+            # mixed polygon sizes: one split per line
+            faces = np.concatenate([_fan(np.array(ln.split()[1:], dtype=np.int64)[None])
+                                    for ln in chunk])
+    if verts is None or faces is None:
+        raise _bad(path, "no vertex or face element")
+    return TriMesh(verts, faces)
+
+
+def _fan(poly: np.ndarray) -> np.ndarray:
+    """(F, k) polygons -> (F * (k - 2), 3) triangles, fanned from the first corner."""
+    k = poly.shape[1]
+    if k < 3:
+        raise MeshError("A face has fewer than three vertices; the file is damaged.")
+    if k == 3:
+        return poly
+    tri = [np.stack([poly[:, 0], poly[:, j], poly[:, j + 1]], 1) for j in range(1, k - 1)]
+    return np.stack(tri, axis=1).reshape(-1, 3)
+
+
+def write_obj(path: str | Path, mesh: TriMesh, comment: str = "") -> None:
+    """Wavefront OBJ, vertices with 17 significant digits (exact round trip)."""
+    head = "".join(f"# {line}\n" for line in comment.splitlines() if line)
+    Path(path).write_text(head + _format_rows("v", mesh.vertices, "%.17g")
+                          + _format_rows("f", mesh.faces + 1, "%d"))
+
+
+def _format_rows(tag: str, a: np.ndarray, fmt: str) -> str:
+    """One line per row, formatted in a single C-level % operation."""
+    if len(a) == 0:
+        return ""
+    line = tag + (" " + fmt) * a.shape[1] + "\n"
+    return (line * len(a)) % tuple(a.ravel().tolist())
+
+
+_OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.M)
+_OBJ_F = re.compile(rb"^f[ \t]+(.*)$", re.M)
+
+
+def read_obj(path: str | Path) -> TriMesh:
+    """Read the v and f records of an OBJ file (f entries may be v, v/vt, v//vn, v/vt/vn,
+    negative indices, polygons of any size, fan-triangulated)."""
+    data = Path(path).read_bytes()
+    v = np.array(_OBJ_V.findall(data), dtype=float)
+    rows = _OBJ_F.findall(data)
+    if v.size == 0 or not rows:
+        raise _bad(path, "no 'v' or 'f' records")
+    text = re.sub(rb"/\S*", b"", b"\n".join(rows))  # keep the vertex index of a/b/c
+    text = re.sub(rb"[ \t\r]+", b" ", text)
+    text = re.sub(rb" ?\n ?", b"\n", text).strip()
+    tokens = np.array(text.split(), dtype=np.int64)
+    # tokens per line, counted without a Python loop: spaces per line + 1
+    buf = np.frombuffer(text, dtype=np.uint8)
+    line_of = np.cumsum(buf == ord("\n"))
+    n_lines = int(line_of[-1]) + 1 if buf.size else 0
+    counts = np.bincount(line_of[buf == ord(" ")], minlength=n_lines) + 1
+    if counts.min() < 3:
+        raise _bad(path, "a face has fewer than three vertices")
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    parts = []
+    for k in np.unique(counts):  # one pass per polygon size, not per face
+        sel = np.flatnonzero(counts == k)
+        parts.append((sel, _fan(tokens[starts[sel, None] + np.arange(k)[None, :]]), k))
+    order = np.concatenate([np.repeat(sel, k - 2) for sel, _, k in parts])
+    f = np.concatenate([t for _, t, _ in parts])[np.argsort(order, kind="stable")]
+    n = len(v)
+    f = np.where(f < 0, f + n, f - 1)
+    return TriMesh(v, f)
+
+
+def write_mesh(path: str | Path, mesh: TriMesh, comment: str = "") -> None:
+    """Write PLY or OBJ by the file's extension."""
+    ext = Path(path).suffix.lower()
+    if ext == ".ply":
+        write_ply(path, mesh, comment)
+    elif ext == ".obj":
+        write_obj(path, mesh, comment)
+    else:
+        raise ValueError(f"Cannot write {ext!r} meshes; use .ply or .obj.")
+
+
+def read_mesh(path: str | Path) -> TriMesh:
+    """Read PLY or OBJ by the file's extension."""
+    p = Path(path)
+    if not p.is_file():
+        raise MeshError(f"Mesh file {p} does not exist; check the path in cohort.csv.")
+    ext = p.suffix.lower()
+    if ext == ".ply":
+        return read_ply(p)
+    if ext == ".obj":
+        return read_obj(p)
+    raise MeshError(f"{p.name}: cannot read {ext!r} files here; convert it to PLY or OBJ.")

@@ -1,0 +1,132 @@
+"""Robustness variants of demo-cohort meshes, each with its known correspondence to the
+original: the same surface remeshed, with holes, with noise and CT-like stair-steps, and
+the skull without its mandible.
+
+All take a Cohort and a subject index (or a mesh) and never modify their inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import cohort_anatomy as A
+from . import cohort_template as T
+from .cohort import Cohort
+from .mesh import Repaired, SurfacePoints, TriMesh, compose, keep_component, submesh
+
+
+@dataclass(frozen=True)
+class Remeshed:
+    """A remeshed surface and where its vertices lie on the original mesh."""
+
+    mesh: TriMesh
+    on_original: SurfacePoints  # (V_new,) points of the original mesh
+
+
+def locate_in_chart(uv: np.ndarray, faces: np.ndarray, query: np.ndarray,
+                    k: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangle of a chart triangulation (uv (V, 2), faces (F, 3)) containing each query
+    point (Q, 2): face (Q,), barycentric (Q, 3), found (Q,) bool. Candidates are the k
+    triangles with the nearest centroids."""
+    cen = uv[faces].mean(axis=1)
+    _, cand = cKDTree(cen).query(query, k=k)
+    p = uv[faces[cand]]  # (Q, k, 3, 2)
+    a, b, c = p[..., 0, :], p[..., 1, :], p[..., 2, :]
+    q = query[:, None, :]
+    v0, v1, v2 = b - a, c - a, q - a
+    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    l1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+    l2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+    l0 = 1.0 - l1 - l2
+    bary = np.stack([l0, l1, l2], axis=-1)
+    inside = (bary >= -1e-9).all(axis=-1)
+    best = np.argmax(inside, axis=1)
+    rows = np.arange(len(query))
+    found = inside[rows, best]
+    return cand[rows, best], np.clip(bary[rows, best], 0.0, 1.0), found
+
+
+def remesh(mesh: TriMesh, chart_uv: np.ndarray, spacing_factor: float = 1.3,
+           angle: float = 0.37, offset=(0.0031, -0.0047)) -> Remeshed:
+    """The same piecewise-linear surface on a different lattice: a triangular lattice
+    rotated by `angle` (radians), shifted, with `spacing_factor` times the original chart
+    spacing (more than 1: fewer vertices), its points placed on the original triangles.
+    chart_uv (V, 2): the chart point of each original vertex (Template.face_uv or
+    Template.skull_uv)."""
+    f = mesh.faces
+    e = chart_uv[mesh.edges]
+    h = float(np.median(np.linalg.norm(e[:, 1] - e[:, 0], axis=1)))
+    uv, nf = A.triangular_lattice(h * spacing_factor, 1.6, offset, angle)
+    fi, bary, found = locate_in_chart(chart_uv, f, uv)
+    keep = found[nf].all(axis=1)
+    pts = SurfacePoints(fi, bary)
+    new = TriMesh(pts.xyz(mesh), nf)
+    rep = submesh(new, keep)
+    rep = compose(rep, keep_component(rep.mesh))
+    return Remeshed(rep.mesh, pts.take(rep.vertex_map))
+
+
+def remeshed_face(cohort: Cohort, i: int, spacing_factor: float = 1.3, **kw) -> Remeshed:
+    """Subject i's face remeshed (the demo cohort's chart is rebuilt from its resolution)."""
+    tp = _template(cohort)
+    return remesh(cohort.face(i), tp.face_uv, spacing_factor, **kw)
+
+
+def remeshed_skull(cohort: Cohort, i: int, spacing_factor: float = 1.3, **kw) -> Remeshed:
+    tp = _template(cohort)
+    return remesh(cohort.skull(i), tp.skull_uv, spacing_factor, **kw)
+
+
+def _template(cohort: Cohort) -> T.Template:
+    res = cohort.info.get("resolution")
+    if res is None:
+        raise ValueError("This cohort has no chart (not a demo cohort); remesh needs one.")
+    return T.build_template(float(res))
+
+
+def face_with_holes(cohort: Cohort, i: int, patch_radius: float = 9.0) -> Repaired:
+    """Subject i's face with both nostrils open and a missing patch on the left cheek (three
+    holes inside the outer boundary). Repaired.vertex_map gives the original vertices."""
+    tp = _template(cohort)
+    mesh = cohort.face(i)
+    nostril = tp.details["fixed"] < -1.1
+    nostril &= np.abs(tp.face.vertices[:, 2] - tp.face.vertices[tp.face_landmarks["subnasale"],
+                                                                 2]) < 12.0
+    nostril &= tp.face.vertices[:, 1] > tp.face.vertices[tp.face_landmarks["pronasale"], 1] + 4
+    cheek = tp.face_landmarks["supra_m2_l"] if "supra_m2_l" in tp.face_landmarks else \
+        tp.face_landmarks["malar_l"]
+    d = np.linalg.norm(mesh.vertices - mesh.vertices[cheek], axis=1)
+    remove_v = nostril | (d < patch_radius)
+    drop = remove_v[mesh.faces].any(axis=1)
+    rep = submesh(mesh, ~drop)
+    return compose(rep, keep_component(rep.mesh))
+
+
+def noisy_ct(mesh: TriMesh, noise_mm: float = 0.25, slice_mm: float = 1.5, seed: int = 0,
+             axis: int = 2) -> TriMesh:
+    """CT-like copy: each vertex moved along its normal so that the surface forms terraces
+    every slice_mm along `axis` (the stair-steps of thick CT slices), plus Gaussian noise
+    of noise_mm along the normal. Same topology."""
+    v = mesh.vertices
+    n = mesh.vertex_normals
+    z = v[:, axis]
+    step = (np.round(z / slice_mm) * slice_mm - z) * n[:, axis] if slice_mm > 0 else 0.0
+    rng = np.random.default_rng(seed)
+    noise = noise_mm * rng.standard_normal(len(v)) if noise_mm > 0 else 0.0
+    return mesh.with_vertices(v + (step + noise)[:, None] * n)
+
+
+def skull_without_mandible(cohort: Cohort, i: int) -> Repaired:
+    """Subject i's skull with the mandible and lower teeth removed (a common forensic
+    case); the cranium keeps its upper teeth. Repaired.vertex_map gives original vertices."""
+    parts = np.asarray(cohort.skull_parts)
+    if parts.size == 0 or np.all(parts < 0):
+        raise ValueError("This cohort has no skull part labels; cannot find the mandible.")
+    jaw = np.isin(parts, [T.SKULL_PARTS.index("mandible"), T.SKULL_PARTS.index("lower_teeth")])
+    mesh = cohort.skull(i)
+    rep = submesh(mesh, ~jaw[mesh.faces].any(axis=1))
+    return compose(rep, keep_component(rep.mesh))
