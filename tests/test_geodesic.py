@@ -334,3 +334,21 @@ def test_convenience_function_and_field_type():
     assert isinstance(f, DistanceField) and np.array_equal(d, f.values)
     assert not f.dirichlet_used and f.n_underflow_faces == 0
     assert np.array_equal(f.sources.face.shape, (1,))
+
+
+# ------------------------------------------------------------------ the CT test surface
+@pytest.mark.realdata
+def test_ct_surfaces_are_in_the_product_frame(ct_skin, ct_bone, ct_face):
+    """The support loader's surfaces: outward, face toward -Y, +Z up, clean, sizes as the
+    notes measured (skin ~39.5k vertices at step 2)."""
+    for mesh in (ct_skin, ct_bone, ct_face):
+        assert mesh.check().ok and mesh.n_components == 1
+    assert 38_000 < ct_skin.n_vertices < 41_000 and ct_bone.n_vertices > 30_000
+    v, f = ct_skin.vertices, ct_skin.faces
+    volume = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6
+    assert 2.5e6 < volume < 4.0e6  # mm^3, outward normals (the head above the teeth)
+    tip = int(np.argmin(ct_face.vertices[:, 1]))
+    assert ct_face.vertex_normals[tip] @ [0.0, -1.0, 0.0] > 0.7  # the nose looks forward
+    top = int(np.argmax(ct_skin.vertices[:, 2]))
+    assert ct_skin.vertex_normals[top] @ [0.0, 0.0, 1.0] > 0.7  # the crown looks up
+    assert len(ct_face.boundary_loops) == 1  # one outer rim, nostrils closed
