@@ -198,3 +198,16 @@ def test_clean_for_geodesics_chain():
     bad = m.with_vertices(np.where(np.arange(m.n_vertices)[:, None] == 4, np.nan, m.vertices))
     with pytest.raises(MeshError, match="NaN"):
         clean_for_geodesics(bad)
+
+
+def test_clean_does_not_glue_close_but_distinct_pieces():
+    # a small patch whose corner sits 1e-9 from an interior vertex of a big one: welding
+    # would pinch them into a non-manifold vertex; instead the big piece is kept whole
+    big = grid_patch(8, 8, (7.0, 7.0))
+    small = grid_patch(3, 3, (1.0, 1.0))
+    v_small = small.vertices[:, [2, 0, 1]] + big.vertices[27] + [1e-9, 0, 0]
+    both = TriMesh(np.vstack([big.vertices, v_small]),
+                   np.vstack([big.faces, small.faces + big.n_vertices]))
+    assert "nonmanifold_vertices" in check_mesh(weld_vertices(both).mesh).codes()
+    r = clean_for_geodesics(both)
+    assert r.mesh.n_vertices == big.n_vertices and check_mesh(r.mesh).ok

@@ -123,3 +123,17 @@ b,r2,slightly,,
     p.write_text("case,rater,degree\na,r1,great\n")
     with pytest.raises(ValueError, match="line 2"):
         read_ratings(p)
+
+
+def test_deviation_leaves_out_what_the_original_does_not_cover():
+    from cfr_addon.engine.shapes import grid_patch
+
+    orig = grid_patch(21, 21, (10.0, 10.0))
+    recon = grid_patch(25, 21, (12.0, 10.0), jitter=0.2)
+    recon = recon.with_vertices(recon.vertices + [0, 0, 1.0])
+    dev = deviation_map(recon, orig)
+    x = recon.vertices[:, 0]
+    assert np.allclose(dev.signed_mm[x < 9.9], 1.0)
+    assert np.isnan(dev.signed_mm[x > 10.1]).all()
+    assert dev.overall.mean_mm == pytest.approx(1.0, abs=1e-3)  # a few just past the rim
+    assert dev.covered_share == pytest.approx(10.0 / 12.0, abs=0.03)

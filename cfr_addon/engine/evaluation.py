@@ -35,6 +35,7 @@ from .regions import (
 from .similarity import (
     Deviation,
     Similarity,
+    beyond_rim,
     compare_features,
     deviation_from,
     signed_distance,
@@ -116,6 +117,7 @@ class Evaluation:
             "similarity": self.similarity.to_dict(),
             "labels_from": self.label_source,
             "deviation_mm": {"overall": dev.overall.to_dict(),
+                             "covered_share": dev.covered_share,
                              "by_region": {k: (None if v is None else v.to_dict())
                                            for k, v in dev.by_region.items()}},
             "shape_index_difference": {
@@ -134,21 +136,26 @@ def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None 
              reconstruction_nose_tip: int | np.ndarray | None = None,
              user_labels: np.ndarray | None = None, layout: RegionLayout | None = None,
              n_geodesics: int = N_GEODESICS, n_iso: int = N_ISO,
-             crop_radius: float | None = None) -> Evaluation:
+             crop_radius: float | None = None, smoothing_mm: float | None = None
+             ) -> Evaluation:
     """Compare `reconstruction` with `original` (both mm, in the same frame).
 
     user_labels: optional (V,) region index per vertex of the ORIGINAL input mesh (-1 for
     none), e.g. from Blender's CFR_* vertex groups; network vertices whose nearest vertex
     has no label fall back to the automatic layout.
+    smoothing_mm: curvature-tensor smoothing for both faces (default: curvature.SMOOTHING
+    mean edge lengths of the original); raise it for scans with coarse stair-steps.
     """
     frame = Frame.blender_front() if frame is None else frame
     t0 = time.perf_counter()
     a = analyse_face(original, frame=frame, nose_tip=original_nose_tip,
-                     n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius)
+                     n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius,
+                     smoothing_mm=smoothing_mm)
     h = a.mesh.mean_edge_length
+    smooth = SMOOTHING * h if smoothing_mm is None else smoothing_mm
     b = analyse_face(reconstruction, frame=frame, nose_tip=reconstruction_nose_tip,
                      n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius,
-                     curvature_radius_mm=RADIUS * h, smoothing_mm=SMOOTHING * h)
+                     curvature_radius_mm=RADIUS * h, smoothing_mm=smooth)
     t_faces = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -171,6 +178,7 @@ def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None 
     if user_labels is not None:
         orig_vl = np.where(on_mesh != UNLABELLED, on_mesh, orig_vl)
     d, pts = signed_distance(b.mesh.vertices, a.mesh)
+    d = np.where(beyond_rim(a.mesh, pts, b.mesh.vertices), np.nan, d)
     recon_vl = orig_vl[pts.nearest_vertex(a.mesh)]
     dev = deviation_from(d, b.mesh.vertex_areas, recon_vl)
     si_diff = b.curvature.shape_index - pts.interpolate(a.mesh, a.curvature.shape_index)

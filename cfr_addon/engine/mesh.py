@@ -603,15 +603,25 @@ def compose(first: Repaired, second: Repaired) -> Repaired:
                     first.face_map[second.face_map])
 
 
+def _topology_defects(mesh: TriMesh) -> int:
+    """Number of non-manifold edges and vertices."""
+    return int((mesh.edge_face_count > 2).sum() + nonmanifold_vertex_mask(mesh).sum())
+
+
 def clean_for_geodesics(mesh: TriMesh, keep_vertex: int | None = None) -> Repaired:
-    """The standard repair chain for CT-derived meshes: weld duplicate vertices, drop
-    degenerate and duplicate faces, keep one component (the one holding `keep_vertex`,
-    else the largest). Raises MeshError if what remains is still not a manifold surface."""
+    """The standard repair chain for CT-derived meshes: weld duplicate vertices (unless
+    that creates non-manifold edges or vertices), drop degenerate and duplicate faces, keep
+    one component (the one holding `keep_vertex`, else the largest). Raises MeshError if
+    what remains is still not a manifold surface."""
     if not np.isfinite(mesh.vertices).all():
         bad = np.flatnonzero(~np.isfinite(mesh.vertices).all(axis=1))
         raise MeshError(f"{bad.size} vertices have NaN or infinite coordinates "
                         f"(vertices {_first(bad)}); fix or delete them in the source mesh.")
     r = weld_vertices(mesh)
+    if _topology_defects(r.mesh) > _topology_defects(mesh):
+        # distinct vertices that merely lie close (a thin fold, a smoothed nostril) would
+        # be glued into non-manifold edges: keep them apart
+        r = remove_unreferenced_vertices(mesh)
     r = compose(r, drop_degenerate_faces(r.mesh))
     kv = None
     if keep_vertex is not None:
