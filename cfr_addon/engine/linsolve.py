@@ -2,7 +2,7 @@
 
 Two backends, chosen per matrix size by measurement (docs/geodesics.md, "Solvers"):
 - "superlu" (scipy): SuperLU in symmetric mode (minimum degree on A + A^T, no pivoting, which
-  is stable for SPD matrices). Fastest here up to about 10^5 unknowns, and its ordering can be
+  is stable for SPD matrices). Fastest here below 10^5 unknowns, and its ordering can be
   handed to a second matrix with the same pattern (the heat method's two matrices), which
   then skips the ordering step.
 - "cholmod" (cholespy, bundled with the extension): CHOLMOD with its own ordering; about half
@@ -11,7 +11,7 @@ Two backends, chosen per matrix size by measurement (docs/geodesics.md, "Solvers
 
 Set the environment variable CFR_SOLVER to "scipy" or "cholmod" to force a backend (read when
 each factor is made); "auto" or unset chooses by size. Without cholespy, "superlu" is used
-throughout (with COLAMD ordering on large matrices, where minimum degree degrades).
+throughout (with COLAMD ordering above SUPERLU_MAX_N, where minimum degree degrades).
 """
 
 from __future__ import annotations
@@ -27,9 +27,10 @@ try:  # optional: falls back to scipy
 except ImportError:  # pragma: no cover - exercised when the wheel is missing
     _cholespy = None
 
-#: Up to this many unknowns SuperLU (symmetric mode) beats CHOLMOD here (0.16 s vs 0.26 s
-#: at 43k unknowns; even at 173k; CHOLMOD ahead beyond, and at half the memory).
-SUPERLU_MAX_N = 120_000
+#: Up to this many unknowns SuperLU (symmetric mode) beats CHOLMOD here: 0.16 vs 0.26 s at
+#: 42k, 0.33 vs 0.55 s at 80k (open faces); CHOLMOD ahead at 121k (a closed head: 1.7 vs
+#: 1.0 s) and 166k (1.8 vs 1.4 s), with half the memory.
+SUPERLU_MAX_N = 100_000
 
 # narrow panels and wider relaxed supernodes: 0.155 s instead of 0.19 s at 42k unknowns
 _SYMMETRIC = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True), panel_size=4,
