@@ -117,15 +117,18 @@ def _midface(q: np.ndarray) -> np.ndarray:
     carved out (mirrored points)."""
     maxilla = S.ellipsoid(q, (0, -60, -14), (40, 30, 28))
     maxilla = S.smin(maxilla, S.ellipsoid(q, (0, -68, -33), (31, 21, 11)), 8.0)
-    zyg_body = S.ellipsoid(q, (43, -68, -6), (11, 10, 12))
+    # the malar body: a plate facing forward and outward, not a knob
+    c, sn = np.cos(np.radians(38)), np.sin(np.radians(38))
+    zyg_body = S.ellipsoid(q, (39, -69, -6), (13.0, 6.5, 11.0),
+                           np.array([[c, sn, 0.0], [sn, -c, 0.0], [0.0, 0.0, 1.0]]))
     zyg_front = S.capsule(q, (45, -70, -2), (48, -68, 23), 4.5, 4.0)
-    arch = S.tube(q * [1.7, 1.0, 1.0], np.array([(46, -64, -5), (58, -50, -4), (65, -32, -2),
-                                                 (65, -14, -1), (60, -4, -1)]) * [1.7, 1, 1],
-                  [6.5, 6.5, 5.5, 5.5, 6.0])
-    zyg = S.smin(S.smin(zyg_body, zyg_front, 5.0), arch, 6.0)
+    arch = S.tube(q * [2.0, 1.0, 1.0], np.array([(45, -64, -5), (56, -50, -4), (63, -32, -2),
+                                                 (63, -14, -1), (58, -4, -1)]) * [2.0, 1, 1],
+                  [6.5, 6.0, 5.5, 5.5, 6.0])
+    zyg = S.smin(S.smin(zyg_body, zyg_front, 6.0), arch, 8.0)
     nasal = S.tube(q * [1.6, 1.0, 1.0], [(0, -83, 24), (0, -93, 14), (0, -100, 4.5)],
                    [5.0, 4.6, 3.4])
-    mid = S.smin(maxilla, zyg, 8.0)
+    mid = S.smin(maxilla, zyg, 11.0)
     mid = S.smin(mid, nasal, 2.0)
     ax_ = np.linspace(0, 26, 7)
     alv_u = S.tube(q, np.stack([ax_, _arch(ax_, **UPPER_ARCH) + 2.0, -36 + 0.12 * ax_], 1),
@@ -140,26 +143,26 @@ def _midface(q: np.ndarray) -> np.ndarray:
 
 def _mandible(q: np.ndarray) -> np.ndarray:
     """Mandible: alveolar part, body, chin, ramus, condyle (mirrored points)."""
-    mx = np.linspace(0, 46, 9)
-    my = _arch(mx, -89.0, -14.0, 47.0, 1.55)
-    zinf = -93.0 + 25.0 * (mx / 47.0) ** 1.6
+    mx = np.linspace(0, 44, 9)
+    my = _arch(mx, -89.0, -14.0, 45.0, 1.55)
+    zinf = -93.0 + 25.0 * (mx / 45.0) ** 1.6
     lx = np.linspace(0, 24, 6)
     alv_l = S.tube(q, np.stack([lx, _arch(lx, **LOWER_ARCH) + 1.5, np.full(6, -63.0)], 1),
                    np.full(6, 5.5))
     body = S.tube(q, np.stack([mx, my + 2.5 * (mx < 12), zinf + 4.0], 1), np.full(9, 5.5))
     body_mid = S.tube(q, np.stack([mx[:7], my[:7] + 1.0, zinf[:7] + 15.0], 1), np.full(7, 5.0))
     mand = S.smin(S.smin(body, body_mid, 6.0), alv_l, 6.0)
-    chin = S.smin(S.ellipsoid(q, (0, -87.5, -81), (13, 7.5, 10)),
-                  S.ellipsoid(q, (12, -83, -86), (7, 6, 6)), 4.0)
+    chin = S.smin(S.ellipsoid(q, (0, -87.5, -81), (12, 7.0, 9.5)),
+                  S.ellipsoid(q, (11, -83, -86), (6.5, 5.5, 5.5)), 4.0)
     mand = S.smin(mand, chin, 5.0)
     k = np.array([1.6, 1.0, 1.0])
-    ramus = S.smin(S.tube(q * k, np.array([(47, -13, -66), (49, -10, -38), (50, -9, -15)]) * k,
+    ramus = S.smin(S.tube(q * k, np.array([(45, -13, -66), (47, -10, -38), (48, -9, -15)]) * k,
                           [6.0, 6.0, 5.0]),
-                   S.tube(q * k, np.array([(45, -32, -60), (45, -34, -36), (44, -30, -12)]) * k,
+                   S.tube(q * k, np.array([(43, -32, -60), (43, -34, -36), (42, -30, -12)]) * k,
                           [6.0, 5.5, 3.5]), 6.0)
-    ramus = S.smin(ramus, S.tube(q * k, np.array([(46, -22, -62), (47, -22, -28)]) * k,
+    ramus = S.smin(ramus, S.tube(q * k, np.array([(44, -22, -62), (45, -22, -28)]) * k,
                                  [7.5, 7.0]), 6.0)
-    condyle = S.ellipsoid(q, (50, -9, -8), (10, 5, 5))
+    condyle = S.ellipsoid(q, (48, -9, -8), (10, 5, 5))
     return S.smin(S.smin(mand, ramus, 8.0), condyle, 3.0)
 
 

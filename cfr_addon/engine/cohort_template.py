@@ -88,7 +88,7 @@ class RadialSmoother:
 
     @staticmethod
     def build(uv: np.ndarray, thickness: np.ndarray, sigma0: float = 0.015,
-              steps: int = 24, ratio: float = 0.25) -> RadialSmoother:
+              steps: int = 30, ratio: float = 0.35) -> RadialSmoother:
         """thickness (N,) mm: smoothing width about ratio x thickness (at least sigma0)."""
         want = np.maximum(ratio * np.asarray(thickness) / 100.0, sigma0)
         alpha = np.clip((want / sigma0) ** 2 / steps, 0.0, 1.0)
@@ -112,7 +112,7 @@ def face_domain(uv: np.ndarray) -> np.ndarray:
     top = v > 0
     a = 1.45
     b = np.where(top, 0.88, 1.21)
-    pw = np.where(top, 3.2, 3.0)
+    pw = np.where(top, 2.3, 3.0)
     return (np.abs(u) / a) ** pw + (np.abs(v) / b) ** pw < 1.0
 
 
@@ -228,17 +228,17 @@ def skull_landmarks(mesh: TriMesh, part: np.ndarray) -> dict[str, int]:
     lm.update(_bilateral("lateral_orbit", lambda s: lat(s, (49, -71, 14))))
     lm.update(_bilateral("infraorbital", lambda s: lat(s, (33, -81, -2))))
     lm.update(_bilateral("malar", lambda s: lat(s, (44, -78, -9))))
-    lm.update(_bilateral("temple", lambda s: lat(s, (64, -38, 26))))
+    lm.update(_bilateral("temple", lambda s: lat(s, (58, -48, 20))))
     lm.update(_bilateral("supraglenoid", lambda s: lat(s, (62, -6, 6))))
 
     def zyg(sign):
         sel = cran[(np.sign(x[cran]) == sign) & (z[cran] > -12) & (z[cran] < 8)
-                   & (y[cran] > -50) & (y[cran] < -15)]
+                   & (y[cran] > -45) & (y[cran] < -20)]
         return _pick(v, sel, sign * x[sel])
 
     lm.update(_bilateral("zygion", zyg))
     lm.update(_bilateral("supra_m2", lambda s: lat(s, (33, -58, -34))))
-    lm.update(_bilateral("mid_masseter", lambda s: lat(s, (50, -24, -38), md)))
+    lm.update(_bilateral("mid_masseter", lambda s: lat(s, (48, -24, -38), md)))
 
     def gon(sign):
         # the angle's corner among lateral-facing vertices (thickness is taken laterally)
@@ -339,8 +339,8 @@ def detail_fields(face: TriMesh) -> dict[str, np.ndarray]:
     # red lips: the vermilion rolls above and below the mouth line
     zc = MOUTH_CORNER[1] + 0.9 * np.clip(ax / MOUTH_CORNER[0], 0, 1) ** 2
     width = np.clip(1.0 - (ax / (MOUTH_CORNER[0] + 1.0)) ** 2, 0.0, 1.0) ** 0.7
-    g += near * front * width * (2.0 * np.exp(-((v[:, 2] - zc - 4.2) / 2.8) ** 2)
-                                 + 2.4 * np.exp(-((v[:, 2] - zc + 5.0) / 3.3) ** 2))
+    g += near * front * width * (2.4 * np.exp(-((v[:, 2] - zc - 4.4) / 3.1) ** 2)
+                                 + 2.9 * np.exp(-((v[:, 2] - zc + 5.3) / 3.6) ** 2))
     # palpebral fissures and upper-lid creases
     d, s = _curve_distance(xz, EYE_FISSURE)
     end = np.clip(np.minimum(s, 1.0 - s) / 0.08, 0.0, 1.0)
@@ -386,12 +386,12 @@ def face_regions(face: TriMesh, lm: dict[str, int], nose_mask: np.ndarray) -> np
     z_sm = z[lm["supramentale"]] if "supramentale" in lm else z_st - 16.0
     forehead = z > z_brow + 0.10 * ax - 0.0025 * ax ** 2
     lab[forehead] = REGION_NAMES.index("forehead")
-    eye = ((ax - 32.0) / 21.0) ** 2 + ((z - 16.0) / 14.0) ** 2 < 1.0
+    eye = ((ax - 32.0) / 23.0) ** 2 + ((z - 16.5) / 15.5) ** 2 < 1.0
     lab[eye & ~forehead] = REGION_NAMES.index("eyes")
     chin = (z < z_sm) & ((ax < x_ch + 4.0 + 0.25 * (z_sm - z)) | (y > -60))
     chin &= ax < 38
     lab[chin] = REGION_NAMES.index("chin")
-    mouth = (((ax / (x_ch + 8.0)) ** 2 + ((z - z_st) / 16.0) ** 2 < 1.0)
+    mouth = (((ax / (x_ch + 10.0)) ** 2 + ((z - z_st) / 18.0) ** 2 < 1.0)
              & (z > z_sm) & (z < z_sn))
     lab[mouth] = REGION_NAMES.index("mouth")
     dorsum = (z < z_nasion + 3.0) & (z >= z_sn) & (ax < 7.0 + 0.25 * (z_nasion - z))

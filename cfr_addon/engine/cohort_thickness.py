@@ -63,7 +63,7 @@ CONTROLS: tuple[Control, ...] = tuple([
     *_pair("gonion", True, 12.5, 3.3, 0.5, 0.40, 0.0, (10.0, 15.0)),
     *_pair("mid_mandible", True, 10.5, 2.5, 0.5, 0.30, 0.0),
     *_pair("mental", True, 10.0, 2.2, 0.5, 0.20, 0.0),
-    *_pair("temple", True, 11.0, 2.2, 0.5, 0.20, 0.0),
+    *_pair("temple", True, 13.0, 2.5, 0.5, 0.20, 0.0),
     *_pair("supraglenoid", True, 10.0, 2.5, 0.5, 0.25, 0.0),
 ])
 CONTROL_NAMES: tuple[str, ...] = tuple(c.name for c in CONTROLS)

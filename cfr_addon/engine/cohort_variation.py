@@ -128,7 +128,7 @@ BONE_MODES: tuple[Mode, ...] = (
          * _gauss(x, (45, -70, -5), (14, 14, 14), mirror=True)[:, None], "mm outward"),
     Mode("gonial", 1.8, 1.0,
          lambda x: _v(x, ux=0.6 * _side(x), uy=0.3 * np.ones(len(x)), uz=-0.75 * np.ones(len(x)))
-         * _gauss(x, (47, -12, -66), (14, 14, 14), mirror=True)[:, None], "mm out and down"),
+         * _gauss(x, (45, -13, -66), (14, 14, 14), mirror=True)[:, None], "mm out and down"),
 )
 
 SOFT_MODES: tuple[Mode, ...] = (
