@@ -217,6 +217,20 @@ def test_many_sources_from_one_factorisation(monkeypatch):
     assert len(made) == 5  # plus heat, Poisson and the Dirichlet interior block
 
 
+def test_repeated_source_is_not_solved_again():
+    mesh = icosphere(3)
+    solver = HeatGeodesics(mesh)
+    first = solver.distance(5)
+    calls = []
+    real = solver._heat.solve
+    solver._heat.solve = lambda b: calls.append(1) or real(b)
+    first[:] = -1.0  # the caller owns what it got
+    again = solver.field(SurfacePoints.at_vertices(mesh, np.array([5])))
+    assert not calls and again.values[5] == 0.0 and (again.values >= 0).all()
+    solver.distance(6)
+    assert len(calls) == 1
+
+
 def test_source_on_the_boundary_falls_back_to_neumann():
     mesh = grid_patch(31, 31, (30.0, 30.0))
     corner = int(np.flatnonzero(mesh.boundary_vertex_mask)[0])

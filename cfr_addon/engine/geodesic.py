@@ -134,6 +134,7 @@ class HeatGeodesics:
                 order = order[order >= 0]
             self._heat_d = SPDFactor(heat.tocsr()[interior][:, interior], order=order)
         self._component = mesh.vertex_component
+        self._last: tuple[np.ndarray, np.ndarray, DistanceField] | None = None
 
     @property
     def backend(self) -> str:
@@ -148,9 +149,21 @@ class HeatGeodesics:
         return self.field(sources).values
 
     def field(self, sources: Sources) -> DistanceField:
-        """Like `distance`, with the sources and diagnostics (see `DistanceField`)."""
-        mesh = self.mesh
+        """Like `distance`, with the sources and diagnostics (see `DistanceField`). Asking
+        again for the same sources returns a copy of the last field without solving."""
         pts = self._as_points(sources)
+        last = self._last
+        if (last is not None and np.array_equal(last[0], pts.face)
+                and np.array_equal(last[1], pts.bary)):
+            f = last[2]
+            return DistanceField(f.values.copy(), f.sources, f.dirichlet_used,
+                                 f.n_underflow_faces)
+        f = self._solve(pts)
+        self._last = (pts.face.copy(), pts.bary.copy(), f)
+        return DistanceField(f.values.copy(), f.sources, f.dirichlet_used, f.n_underflow_faces)
+
+    def _solve(self, pts: SurfacePoints) -> DistanceField:
+        mesh = self.mesh
         corners = mesh.faces[pts.face]  # (K, 3)
         b = np.bincount(corners.ravel(), pts.bary.ravel(), mesh.n_vertices)
         b[self._inert] = 0.0
