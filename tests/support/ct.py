@@ -159,7 +159,9 @@ def fill_cavities(vol: np.ndarray, level: float) -> np.ndarray:
     from scipy.ndimage import binary_fill_holes
 
     inside = vol > level
-    filled = np.stack([binary_fill_holes(sl) for sl in inside])  # one axial slice at a time
+    in_slice = np.zeros((3, 3, 3), dtype=bool)  # 4-connected within an axial slice only
+    in_slice[1] = [[0, 1, 0], [1, 1, 1], [0, 1, 0]]
+    filled = binary_fill_holes(inside, structure=in_slice)
     out = vol.copy()
     out[filled & ~inside] = np.int16(level + 500)
     return out
