@@ -15,8 +15,12 @@ up to 200k vertices each is run 3 times and the least time kept (the machine is 
 benchmark convention. --sweep: instead, the accuracy table over time step, boundary
 condition and cotangent cap behind the defaults (docs/geodesics.md).
 
-To add a case (e.g. the full network): write a function `job_x(mesh, source) -> Result`
-below and add it to JOBS; each entry of Result.seconds becomes one record.
+Our job also builds the full evaluation network (36 x 20) from the same factorisation, so
+our "total" record (precompute + distance + network) is the full network, and its ratio
+is against the peers' "total" (precompute + one distance): the issue's speed target.
+
+To add a case: write a function `job_x(mesh, source) -> Result` below and add it to JOBS;
+each entry of Result.seconds becomes one record.
 """
 
 from __future__ import annotations
@@ -82,14 +86,23 @@ def _timed(fn):
 
 
 def job_cfr(mesh: TriMesh, source: int) -> Result:
+    """Ours: precompute, one distance, then the rest of the evaluation network (36 x 20:
+    iso-geodesics, targets, paths, straightening, points; the distance is reused), so that
+    "total" is the full network, set against the peers' precompute + one distance."""
     from cfr_addon.engine.geodesic import HeatGeodesics
+    from cfr_addon.engine.landmarks import Frame, as_source, find_mid_brow
+    from cfr_addon.engine.network import geodesic_network
 
+    mid_brow = find_mid_brow(mesh, as_source(mesh, source), Frame.blender_front())
     mesh = TriMesh(mesh.vertices, mesh.faces)  # topology is computed inside the timing
     solver, t_pre = _timed(lambda: HeatGeodesics(mesh))
     f, t_solve = _timed(lambda: solver.field(source))
-    return Result("cfr", {"precompute": t_pre, "distance": t_solve}, f.values,
+    net, t_net = _timed(lambda: geodesic_network(mesh, source, mid_brow, solver=solver))
+    return Result("cfr", {"precompute": t_pre, "distance": t_solve, "network": t_net},
+                  f.values,
                   {"backend": solver.backend, "underflow_faces": f.n_underflow_faces,
-                   "t_factor": solver.t_factor, "boundary": solver.boundary})
+                   "t_factor": solver.t_factor, "boundary": solver.boundary,
+                   "network_fallback_edges": sum(p.fallback_edges for p in net.paths)})
 
 
 def job_potpourri3d(mesh: TriMesh, source: int) -> Result:

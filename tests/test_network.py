@@ -140,3 +140,15 @@ def test_bad_inputs_are_explained(cap):
     other = HeatGeodesics(TriMesh(m.vertices, m.faces))
     with pytest.raises(ValueError, match="another mesh"):
         geodesic_network(m, tip, m.vertices[tip] + [0, 0, 50.0], solver=other)
+
+
+def test_iso_geodesics_of_the_network_on_request(cap):
+    m, tip = cap
+    net = geodesic_network(m, tip, np.array([0.0, -80.0, 60.0]), n_geodesics=12, n_iso=5)
+    rings = net.iso_geodesics(m)
+    assert len(rings) == 5
+    for r, pieces in zip(net.radii, rings, strict=True):
+        main = pieces[0]
+        assert main.closed and np.allclose(main.points.interpolate(m, net.distance), r)
+        # a circle of latitude: geodesic radius r on a sphere of radius R
+        assert abs(main.length - 2 * np.pi * R * np.sin(r / R)) < 0.01 * main.length

@@ -76,12 +76,16 @@ class Sampling:
 
 @dataclass(frozen=True)
 class GeodesicNetwork(Sampling):
-    """Evaluation network: also the angles (R,) radians from the mid-brow direction, the
-    iso-geodesics (C lists of pieces) and the tangent frame at the nose tip."""
+    """Evaluation network: also the angles (R,) radians from the mid-brow direction and the
+    tangent frame at the nose tip (rows e1, e2, n)."""
 
     angles: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    isolines: list[list[IsoLine]] = field(default_factory=list)
     tangent: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+
+    def iso_geodesics(self, mesh: TriMesh) -> list[list[IsoLine]]:
+        """The n iso-geodesics IG_j on `mesh` (the network's mesh), each as its pieces; for
+        display, computed on request (the network points do not need them)."""
+        return [iso_lines(mesh, self.distance, r) for r in self.radii]
 
 
 @dataclass(frozen=True)
@@ -215,7 +219,6 @@ def geodesic_network(mesh: TriMesh, nose_tip: int | np.ndarray | SurfacePoints,
         raise MeshError("The nose tip is on or cut off from the outer boundary; check the "
                         "nose tip and that the face is one piece.")
     radii = d_min * np.arange(1, n_iso + 1) / n_iso
-    isolines = [iso_lines(mesh, phi, r) for r in radii]
     outer = iso_lines(mesh, phi, radii[-1] * (1 - 1e-9))  # just inside: avoids the rim
     if not outer:
         raise MeshError("Could not extract the outermost iso-geodesic; the face mesh may be "
@@ -227,7 +230,7 @@ def geodesic_network(mesh: TriMesh, nose_tip: int | np.ndarray | SurfacePoints,
     xyz, surface, vertex = _sample_paths(mesh, paths, radii)
     return GeodesicNetwork(xyz=xyz, surface=surface, vertex=vertex, radii=radii, paths=paths,
                            d_min=d_min, source=source, distance=phi, angles=angles,
-                           isolines=isolines, tangent=basis)
+                           tangent=basis)
 
 
 def angle_division_targets(mesh: TriMesh, origin: np.ndarray, frame: Frame, n: int,

@@ -582,7 +582,7 @@ class PathTracer:
 
 
 def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
-                     iterations: int = 40) -> list[GeodesicPath]:
+                     iterations: int = 40, tol: float = 1e-7) -> list[GeodesicPath]:
     """Pull each path taut inside the strip of faces it crosses.
 
     A descended path crosses a sequence of edges; the shortest polyline through the same
@@ -591,6 +591,8 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
     steps with one tridiagonal solve for all paths at once (scipy.linalg.solve_banded) and a
     per-path backtracking line search. Descent alone leaves paths up to a few percent too
     long where the field is poor (behind holes, near the boundary); this removes most of it.
+    Stops when no path shortens by more than `tol` x its length in an iteration (usually
+    10-20 iterations; a few crossings pinned at vertices converge only linearly).
     Segment lengths are smoothed as sqrt(|d|^2 + eps^2), eps = 1e-3 mean edge lengths (with
     1e-4 the crossings that meet at a vertex stall Newton and rotated copies of a mesh end
     0.01 mm apart; with 1e-3 it converges in ~20 steps to 1e-9 mm).
@@ -731,7 +733,7 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
         new_len = lengths(pos)
         gain = cur - new_len
         cur = new_len
-        if gain.max() <= 1e-12 * max(float(cur.max()), 1.0):
+        if gain.max() <= tol * max(float(cur.max()), 1.0):
             break
 
     out = []
