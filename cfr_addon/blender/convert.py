@@ -129,3 +129,113 @@ def set_color_attribute(me: bpy.types.Mesh, name: str, rgba: np.ndarray,
         me.color_attributes.active_color_name = name
         me.color_attributes.default_color_name = name
     me.update()
+
+
+def set_int_attribute(me: bpy.types.Mesh, name: str, values: np.ndarray) -> None:
+    """POINT-domain integer attribute `name` = values (V,), replacing an existing one."""
+    values = np.asarray(values).ravel()
+    if values.size != len(me.vertices):
+        raise ValueError(f"{name}: {values.size} values for {len(me.vertices)} vertices")
+    old = me.attributes.get(name)
+    if old is not None:
+        me.attributes.remove(old)
+    attr = me.attributes.new(name, "INT", "POINT")
+    attr.data.foreach_set("value", values.astype(np.int32))
+
+
+def get_int_attribute(me: bpy.types.Mesh, name: str) -> np.ndarray | None:
+    attr = me.attributes.get(name)
+    if attr is None or attr.data_type != "INT":
+        return None
+    out = np.empty(len(attr.data), dtype=np.int32)
+    attr.data.foreach_get("value", out)
+    return out
+
+
+def get_color_attribute(me: bpy.types.Mesh, name: str) -> np.ndarray | None:
+    """(V, 4) linear RGBA of the colour layer `name`, or None."""
+    ca = me.color_attributes.get(name)
+    if ca is None:
+        return None
+    out = np.empty(len(ca.data) * 4, dtype=np.float32)
+    ca.data.foreach_get("color", out)
+    return out.reshape(-1, 4)
+
+
+def set_vertex_groups(obj: bpy.types.Object, names: list[str], weights: np.ndarray) -> None:
+    """Vertex groups `names` with exact weights (V, len(names)), replacing groups of those
+    names; a vertex with weight 0 is left out of the group. Uses Blender's attribute-to-
+    vertex-group conversion (one call per group, ~40 ms at 200k vertices; adding vertices
+    one at a time takes ~200 ms). The object must be in Object Mode."""
+    me = obj.data
+    w = np.asarray(weights, dtype=np.float32)
+    if w.shape != (len(me.vertices), len(names)):
+        raise ValueError(f"weights must be ({len(me.vertices)}, {len(names)}), got {w.shape}")
+    for k, name in enumerate(names):
+        old = obj.vertex_groups.get(name)
+        if old is not None:
+            obj.vertex_groups.remove(old)
+        if not w[:, k].any():
+            obj.vertex_groups.new(name=name)  # empty, but there to paint into
+            continue
+        tmp = me.attributes.get(name)
+        if tmp is not None:  # a stray attribute of that name would be converted instead
+            me.attributes.remove(tmp)
+        at = me.attributes.new(name, "FLOAT", "POINT")
+        at.data.foreach_set("value", w[:, k])
+        me.attributes.active = at
+        with bpy.context.temp_override(object=obj, active_object=obj):
+            bpy.ops.geometry.attribute_convert(mode="VERTEX_GROUP")
+
+
+def get_vertex_groups(obj: bpy.types.Object, names: list[str]) -> np.ndarray:
+    """(V, len(names)) float32 weights of the vertex groups `names` (0 where a vertex is not
+    in a group or the group does not exist).
+
+    Blender has no bulk read of vertex-group weights (a Python loop over vertices takes
+    ~170 ms per group at 160k vertices), so a temporary object sharing the mesh gets a
+    Geometry Nodes modifier that copies each group into a hidden float attribute, and the
+    evaluated mesh is read with foreach_get (~10 ms). Everything temporary is removed."""
+    me = obj.data
+    n = len(me.vertices)
+    out = np.zeros((n, len(names)), dtype=np.float32)
+    present = [k for k, nm in enumerate(names) if obj.vertex_groups.get(nm) is not None]
+    if not present or n == 0:
+        return out
+    ng = bpy.data.node_groups.new(".cfr_read_groups", "GeometryNodeTree")
+    tmp = bpy.data.objects.new(".cfr_read_groups", me)
+    try:
+        ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+        ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+        gin = ng.nodes.new("NodeGroupInput")
+        gout = ng.nodes.new("NodeGroupOutput")
+        geo = gin.outputs[0]
+        for k in present:
+            store = ng.nodes.new("GeometryNodeStoreNamedAttribute")
+            store.data_type, store.domain = "FLOAT", "POINT"
+            store.inputs["Name"].default_value = f".cfr_group_{k}"
+            read = ng.nodes.new("GeometryNodeInputNamedAttribute")
+            read.data_type = "FLOAT"
+            read.inputs["Name"].default_value = names[k]
+            ng.links.new(geo, store.inputs["Geometry"])
+            ng.links.new(read.outputs["Attribute"], store.inputs["Value"])
+            geo = store.outputs[0]
+        ng.links.new(geo, gout.inputs[0])
+        bpy.context.scene.collection.objects.link(tmp)
+        tmp.modifiers.new("read", "NODES").node_group = ng
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = tmp.evaluated_get(dg)
+        em = ev.to_mesh()
+        try:
+            if len(em.vertices) != n:
+                raise RuntimeError("reading vertex groups changed the vertex count")
+            buf = np.empty(n, dtype=np.float32)
+            for k in present:  # six groups at most
+                em.attributes[f".cfr_group_{k}"].data.foreach_get("value", buf)
+                out[:, k] = buf
+        finally:
+            ev.to_mesh_clear()
+    finally:
+        bpy.data.objects.remove(tmp)
+        bpy.data.node_groups.remove(ng)
+    return out

@@ -1,0 +1,249 @@
+"""Sidebar panels (3D Viewport > N > "CFR"), in the order of the work. A button whose
+operator cannot run is greyed out and its tooltip says why (poll_message_set); the panel
+also prints the reason. Legends say what each colour means, with range and units."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import bpy
+
+from ..engine.regions import REGIONS
+from . import convert, faces, legend
+from .faces import MID_BROW, NETWORK, NOSE_TIP
+from .operators import (
+    ATTR_DISTANCE,
+    COLOR_DEVIATION,
+    COLOR_REGIONS,
+    COLOR_SHAPE_INDEX,
+    COLOR_SIMILARITY,
+    GROUPS,
+    _eval_problem,
+    _problem_setup,
+)
+
+
+class _CFRPanel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "CFR"
+
+
+def _reason(layout, text: str | None) -> None:
+    if text:
+        col = layout.column(align=True)
+        col.label(text=text, icon="INFO")
+
+
+def _swatch_row(layout, entries: list[tuple[str, str]]) -> None:
+    """One line per (swatch name, text)."""
+    col = layout.column(align=True)
+    for name, text in entries:
+        col.label(text=text, icon_value=legend.icon(name))
+
+
+def _show_button(layout, obj, layer: str) -> None:
+    row = layout.row()
+    row.enabled = obj is not None and obj.type == "MESH" and \
+        obj.data.color_attributes.get(layer) is not None
+    row.operator("cfr.show_layer", text=f"Show {layer}", icon="HIDE_OFF").layer = layer
+
+
+def _fmt(x, digits: int = 3) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else \
+        f"{x:.{digits}f}"
+
+
+class CFR_PT_face_setup(_CFRPanel, bpy.types.Panel):
+    bl_label = "1. Face Setup"
+    bl_idname = "CFR_PT_face_setup"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        s = context.scene.cfr
+        mm = convert.mm_per_unit(context.scene)
+        layout.label(text=f"Units: 1 Blender unit = {mm:g} mm (scene unit scale)")
+        col = layout.column()
+        col.prop(s, "use_modifiers")
+        col.prop(s, "crop_radius_mm")
+        if obj is None or obj.type != "MESH":
+            _reason(layout, "Select the face mesh and make it active.")
+            return
+        o = obj.cfr
+        box = layout.box()
+        box.label(text=f"Face: {obj.name}", icon="OBJECT_DATA")
+        box.prop(o, "frame_mode", text="Orientation")
+        if o.frame_mode == "VIEW":
+            box.operator("cfr.frame_from_view", icon="VIEW_CAMERA")
+        for role, mode_prop, label in ((NOSE_TIP, "nose_tip_mode", "Nose Tip"),
+                                       (MID_BROW, "mid_brow_mode", "Mid-Brow")):
+            row = box.row(align=True)
+            row.prop(o, mode_prop, text=label)
+            row = box.row(align=True)
+            row.operator("cfr.landmark_from_vertex", text="From Vertex",
+                         icon="VERTEXSEL").which = role
+            row.operator("cfr.landmark_from_cursor", text="From Cursor",
+                         icon="PIVOT_CURSOR").which = role
+            xyz = faces.landmark_mm(context, obj, role)
+            if xyz is not None:
+                box.label(text=f"  at ({xyz[0]:.1f}, {xyz[1]:.1f}, {xyz[2]:.1f}) mm")
+        layout.operator("cfr.face_setup", icon="EMPTY_AXIS")
+        _reason(layout, faces.mesh_problem(obj))
+        if "cfr_face_vertices" in obj:
+            crop = ", cropped" if obj.get("cfr_cropped") else ""
+            layout.label(text=f"Face used: {obj['cfr_face_vertices']} vertices{crop}")
+
+
+class CFR_PT_network(_CFRPanel, bpy.types.Panel):
+    bl_label = "2. Geodesic Network"
+    bl_idname = "CFR_PT_network"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.cfr
+        obj = context.active_object
+        layout.prop(s, "network_kind", text="")
+        col = layout.column(align=True)
+        if s.network_kind == "GRID":
+            col.prop(s, "grid_paths")
+            col.prop(s, "grid_steps")
+        else:
+            col.prop(s, "n_geodesics")
+            col.prop(s, "n_iso")
+        layout.operator("cfr.build_network", icon="MOD_WIREFRAME")
+        _reason(layout, _problem_setup(context))
+        if obj is not None and obj.type == "MESH":
+            net = faces.role_child(obj, NETWORK)
+            if net is not None:
+                shape = list(net.get("cfr_shape", []))
+                layout.label(text=f"{net.name}: {' x '.join(map(str, shape))} points")
+                layout.label(text=f"Rim at {net.get('cfr_d_min_mm', 0):.1f} mm geodesic "
+                                  "from the nose tip")
+            if obj.data.attributes.get(ATTR_DISTANCE) is not None:
+                layout.label(text=f"Attribute {ATTR_DISTANCE}: mm from the nose tip")
+
+
+class CFR_PT_shape_index(_CFRPanel, bpy.types.Panel):
+    bl_label = "3. Shape Index"
+    bl_idname = "CFR_PT_shape_index"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        layout.prop(context.scene.cfr, "smoothing_mm")
+        layout.operator("cfr.shape_index", icon="MOD_SMOOTH")
+        _reason(layout, faces.mesh_problem(obj))
+        _show_button(layout, obj, COLOR_SHAPE_INDEX)
+        box = layout.box()
+        box.label(text="Shape index (0 to 1, viridis):")
+        _swatch_row(box, [("si_0", "0     cap: dome (nose tip, chin)"),
+                          ("si_1", "0.25  ridge (nose bridge, brow)"),
+                          ("si_2", "0.5   saddle, or flat"),
+                          ("si_3", "0.75  rut: groove (nasolabial fold)"),
+                          ("si_4", "1     cup: hollow (eye socket)"),
+                          ("si_no_value", "no estimate")])
+
+
+class CFR_PT_regions(_CFRPanel, bpy.types.Panel):
+    bl_label = "4. Regions"
+    bl_idname = "CFR_PT_regions"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        layout.operator("cfr.auto_regions", icon="GROUP_VERTEX")
+        _reason(layout, _problem_setup(context))
+        layout.operator("cfr.regions_from_groups", icon="FILE_REFRESH")
+        _show_button(layout, obj, COLOR_REGIONS)
+        box = layout.box()
+        box.label(text="Regions (evaluation paper, Fig. 4):")
+        _swatch_row(box, [(f"region_{r}", f"{r}  (group {g})")
+                          for r, g in zip(REGIONS, GROUPS, strict=False)]
+                    + [("no_value", "unlabelled")])
+        col = layout.column(align=True)
+        col.label(text="To annotate: Weight Paint mode, pick a")
+        col.label(text="CFR_* group, paint weight 1 on its region.")
+        col.label(text="Each vertex takes its heaviest group.")
+        col.label(text="Then Update From Groups; Evaluate reads")
+        col.label(text="the original's groups.")
+
+
+def _results_object(context) -> bpy.types.Object | None:
+    obj = context.active_object
+    if obj is not None and "cfr_similarity_global" in obj:
+        return obj
+    rec = context.scene.cfr.reconstruction
+    if rec is not None and "cfr_similarity_global" in rec:
+        return rec
+    return None
+
+
+class CFR_PT_evaluate(_CFRPanel, bpy.types.Panel):
+    bl_label = "5. Evaluate"
+    bl_idname = "CFR_PT_evaluate"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.cfr
+        col = layout.column()
+        col.prop(s, "original")
+        col.prop(s, "reconstruction")
+        col.prop(s, "use_region_groups")
+        col.prop(s, "deviation_range_mm")
+        col.prop(s, "similarity_min")
+        layout.operator("cfr.evaluate", icon="CHECKMARK")
+        _reason(layout, _eval_problem(context))
+        res = _results_object(context)
+        if res is None:
+            return
+        box = layout.box()
+        box.label(text=f"{res.name} vs {res.get('cfr_evaluated_against', '?')}")
+        box.label(text=f"Global similarity: {_fmt(res['cfr_similarity_global'])}")
+        reasons = {}
+        try:
+            summ = json.loads(res.get("cfr_evaluation", "{}"))
+            reasons = summ.get("similarity", {}).get("reasons", {})
+            counts = summ.get("similarity", {}).get("counts", {})
+        except ValueError:
+            counts = {}
+        col = box.column(align=True)
+        for r in REGIONS:
+            v = res.get(f"cfr_similarity_{r}")
+            extra = f"  ({reasons[r]})" if r in reasons else f"  ({counts.get(r, 0)} pts)"
+            col.label(text=f"{r}: {_fmt(v)}{extra}", icon_value=legend.icon(f"region_{r}"))
+        box.label(text=f"Regions from: {res.get('cfr_labels_from', '?')}")
+        col = box.column(align=True)
+        col.label(text="Deviation (reconstruction - original):")
+        col.label(text=f"  mean {_fmt(res.get('cfr_deviation_mean_mm'), 2)} mm, "
+                       f"mean |d| {_fmt(res.get('cfr_deviation_mean_abs_mm'), 2)} mm")
+        col.label(text=f"  RMS {_fmt(res.get('cfr_deviation_rms_mm'), 2)} mm, "
+                       f"95% |d| <= {_fmt(res.get('cfr_deviation_p95_abs_mm'), 2)} mm")
+        col.label(text="  within 1 / 2.5 / 5 mm: " + " / ".join(
+            f"{100 * res.get(f'cfr_deviation_within_{b}mm', float('nan')):.0f}%"
+            for b in ("1.0", "2.5", "5.0")))
+        col.label(text=f"  covered by the original: "
+                       f"{100 * res.get('cfr_deviation_covered_share', 0):.0f}% of the area")
+        _show_button(layout, res, COLOR_DEVIATION)
+        rng = float(res.get("cfr_deviation_range_mm", s.deviation_range_mm))
+        box = layout.box()
+        box.label(text=f"CFR Deviation (mm, range +-{rng:g}):")
+        _swatch_row(box, [("dev_4", f"+{rng:g} or more: reconstruction too far OUT"),
+                          ("dev_3", f"+{rng / 2:g}: out"),
+                          ("dev_2", "0: on the original"),
+                          ("dev_1", f"-{rng / 2:g}: in"),
+                          ("dev_0", f"-{rng:g} or less: too far IN"),
+                          ("no_value", "not covered by the original")])
+        _show_button(layout, res, COLOR_SIMILARITY)
+        lo = float(res.get("cfr_similarity_floor", s.similarity_min))
+        box = layout.box()
+        box.label(text="CFR Similarity (each region by its score):")
+        _swatch_row(box, [("sim_4", "1.0: same shape"),
+                          ("sim_2", f"{(1 + lo) / 2:.2f}"),
+                          ("sim_0", f"{lo:.2f} or less: poor"),
+                          ("no_value", "no score (too few points) / no region")])
+
+
+CLASSES = [CFR_PT_face_setup, CFR_PT_network, CFR_PT_shape_index, CFR_PT_regions,
+           CFR_PT_evaluate]

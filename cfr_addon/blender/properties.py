@@ -1,0 +1,130 @@
+"""Settings the panels edit: `scene.cfr` (the workflow's parameters, shared by all faces) and
+`object.cfr` (how one face's landmarks are found). Results are not kept here: they live in
+attributes, colour layers, vertex groups, child objects and custom properties, which is
+what a .blend file, undo and other tools see.
+
+Blender 5.0 removed dict access to these values (`scene["cfr"]`); use `scene.cfr.<name>`.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+)
+
+from ..engine.network import N_GEODESICS, N_ISO, N_PATHS, N_STEPS
+
+
+def _is_mesh(_self, obj: bpy.types.Object) -> bool:
+    return obj.type == "MESH"
+
+
+class CFR_SceneSettings(bpy.types.PropertyGroup):
+    use_modifiers: BoolProperty(
+        name="Use Modifiers",
+        description="Measure each mesh with its modifiers applied (e.g. Mirror, "
+                    "Subdivision); results are written to the nearest vertex of the "
+                    "unmodified mesh",
+        default=False)
+    crop_radius_mm: FloatProperty(
+        name="Crop Radius (mm)",
+        description="Keep only the surface within this geodesic distance of the nose tip. "
+                    "0: an open face is kept whole and a whole head is cropped to about "
+                    "two thirds of its width",
+        default=0.0, min=0.0, soft_max=300.0)
+    network_kind: EnumProperty(
+        name="Sampling",
+        items=[("NETWORK", "Evaluation Network",
+                "m geodesics from the nose tip crossed by n iso-geodesics (Zhao et al. "
+                "2014); the points evaluation compares"),
+               ("GRID", "HF-GGR Grid",
+                "Geodesic paths from points on the outer boundary to the nose tip, "
+                "sampled at equal geodesic steps (Jia et al. 2021)")],
+        default="NETWORK")
+    n_geodesics: IntProperty(name="Geodesics (m)", default=N_GEODESICS, min=3, max=720,
+                             description="Geodesics from the nose tip, at equal angles, "
+                                         "the first toward the mid-brow point")
+    n_iso: IntProperty(name="Iso-Geodesics (n)", default=N_ISO, min=1, max=500,
+                       description="Rings of equal geodesic distance from the nose tip, "
+                                   "evenly spaced up to the nearest point of the rim")
+    grid_paths: IntProperty(name="Paths", default=N_PATHS, min=3, max=720,
+                            description="Paths from the outer boundary to the nose tip")
+    grid_steps: IntProperty(name="Steps", default=N_STEPS, min=1, max=500,
+                            description="Points per path, at equal geodesic distances")
+    smoothing_mm: FloatProperty(
+        name="Smoothing (mm)",
+        description="Gaussian smoothing of the curvature before the shape index, in mm. "
+                    "0: three mean edge lengths of the mesh. Raise it for scans with "
+                    "stair-steps or noise",
+        default=0.0, min=0.0, soft_max=20.0)
+    original: PointerProperty(type=bpy.types.Object, poll=_is_mesh, name="Original",
+                              description="The true face (ground truth)")
+    reconstruction: PointerProperty(type=bpy.types.Object, poll=_is_mesh,
+                                    name="Reconstruction",
+                                    description="The reconstructed face to score; its "
+                                                "layers and custom properties get the "
+                                                "results")
+    use_region_groups: BoolProperty(
+        name="Use Region Groups",
+        description="Take the regions from the original's CFR_* vertex groups where they "
+                    "label a vertex (the heaviest group wins); elsewhere the automatic "
+                    "layout",
+        default=True)
+    deviation_range_mm: FloatProperty(
+        name="Deviation Range (mm)",
+        description="The deviation colours span -range (dark blue) to +range (dark red); "
+                    "larger deviations get the end colours",
+        default=5.0, min=0.1, soft_max=30.0)
+    similarity_min: FloatProperty(
+        name="Similarity Floor",
+        description="The similarity colours span this score (dark red) to 1 (pale yellow)",
+        default=0.5, min=0.0, max=0.95)
+
+
+class CFR_ObjectSettings(bpy.types.PropertyGroup):
+    frame_mode: EnumProperty(
+        name="Orientation",
+        items=[("FRONT", "Front View", "The face looks toward -Y (Blender's front view), "
+                                        "+Z is up"),
+               ("AUTO", "Auto", "Forward is the mesh's mean normal (an open face mask), "
+                                "up is +Z made perpendicular"),
+               ("VIEW", "From View", "The direction set with 'Set From View': forward "
+                                     "toward the viewer, up the view's up")],
+        default="FRONT")
+    frame_forward: FloatVectorProperty(
+        name="Forward", size=3, default=(0.0, -1.0, 0.0),
+        description="Where the face looks, in the object's own axes (set from the view)")
+    frame_up: FloatVectorProperty(
+        name="Up", size=3, default=(0.0, 0.0, 1.0),
+        description="Up, in the object's own axes (set from the view)")
+    nose_tip_mode: EnumProperty(
+        name="Nose Tip",
+        items=[("AUTO", "Auto", "Find the nose tip: the most forward point near the "
+                                "midline"),
+               ("MANUAL", "Manual", "Use the nose-tip empty where it is (set it from the "
+                                    "active vertex or the 3D cursor, or move it)")],
+        default="AUTO")
+    mid_brow_mode: EnumProperty(
+        name="Mid-Brow",
+        items=[("AUTO", "Auto", "Find the mid-brow point on the midline above the nasion"),
+               ("MANUAL", "Manual", "Use the mid-brow empty where it is")],
+        default="AUTO")
+
+
+CLASSES = [CFR_SceneSettings, CFR_ObjectSettings]
+
+
+def register() -> None:
+    bpy.types.Scene.cfr = PointerProperty(type=CFR_SceneSettings)
+    bpy.types.Object.cfr = PointerProperty(type=CFR_ObjectSettings)
+
+
+def unregister() -> None:
+    del bpy.types.Object.cfr
+    del bpy.types.Scene.cfr
