@@ -147,3 +147,39 @@ def test_prepared_to_input_fills_welded_duplicates_and_leaves_the_rest():
     assert lab.dtype.kind == "i" and lab[-1] == -1 and lab[g.n_vertices] == lab[7]
     with pytest.raises(ValueError, match="agree in length"):
         transfer.prepared_to_input(vals[:-1], vmap, src, prepared)
+
+
+def test_shape_keys_shape_the_measured_face(fresh_scene):
+    """A shape key that makes the face 10 % larger, at full value: the face the engine
+    measures is the shaped one (what the viewport shows), with or without other modifiers
+    on the object, and those modifiers are left as they were."""
+    face = face_surface(3.0)
+    obj = add_face(face)
+    obj.shape_key_add(name="Basis")
+    key = obj.shape_key_add(name="Larger")
+    key.data.foreach_set("co", (face.vertices * 1.1 / 1000.0).astype(np.float32).ravel())
+    key.value = 1.0
+    sub = obj.modifiers.new("Subdivision", "SUBSURF")
+    assert bpy.ops.cfr.face_setup() == {"FINISHED"}
+    assert bpy.ops.cfr.build_network() == {"FINISHED"}
+    assert sub.show_viewport and len(obj.data.vertices) == face.n_vertices
+    shaped = float_attr(obj, "cfr_geodesic_distance")
+    ref = add_face(face, "Plain")
+    bpy.ops.cfr.face_setup()
+    bpy.ops.cfr.build_network()
+    plain = float_attr(ref, "cfr_geodesic_distance")
+    np.testing.assert_allclose(shaped, 1.1 * plain, rtol=2e-3, atol=0.05)
+
+
+def test_weight_paint_mode_is_allowed_for_updating_regions(fresh_scene):
+    obj = add_face(face_surface(3.0))
+    bpy.ops.cfr.face_setup()
+    bpy.ops.cfr.auto_regions()
+    bpy.ops.object.mode_set(mode="WEIGHT_PAINT")
+    obj.vertex_groups["CFR_nose"].add([0], 1.0, "REPLACE")
+    obj.vertex_groups["CFR_cheeks"].remove([0])
+    obj.vertex_groups["CFR_forehead"].remove([0])
+    obj.vertex_groups["CFR_chin"].remove([0])
+    assert bpy.ops.cfr.regions_from_groups() == {"FINISHED"}
+    assert convert.get_int_attribute(obj.data, "cfr_region")[0] == 2  # nose
+    bpy.ops.object.mode_set(mode="OBJECT")

@@ -27,8 +27,10 @@ def mesh_problem(obj: bpy.types.Object | None, what: str = "the face") -> str | 
     """Why `obj` cannot be measured now (one sentence), or None."""
     if obj is None or obj.type != "MESH":
         return f"Select a mesh object ({what}) and make it active."
-    if obj.mode != "OBJECT":
+    if obj.mode == "EDIT":  # edits live in a BMesh until Edit Mode is left
         return f"Switch {obj.name} to Object Mode first (Tab)."
+    if obj.mode == "SCULPT" and obj.use_dynamic_topology_sculpting:
+        return f"Turn off Dyntopo on {obj.name} or switch to Object Mode first."
     if len(obj.data.polygons) == 0:
         return f"{obj.name} has no faces; it needs a surface mesh."
     return None
@@ -82,12 +84,35 @@ def uses_modifiers(context: bpy.types.Context, obj: bpy.types.Object) -> bool:
                 any(m.show_viewport for m in obj.modifiers))
 
 
+def has_shape_keys(obj: bpy.types.Object) -> bool:
+    keys = obj.data.shape_keys
+    return keys is not None and len(keys.key_blocks) > 1
+
+
+def _shaped_without_modifiers(context, obj: bpy.types.Object) -> TriMesh:
+    """The mesh as its shape keys shape it (what the viewport shows), without modifiers:
+    they are switched off for one depsgraph evaluation and switched back on."""
+    shown = [(m, m.show_viewport) for m in obj.modifiers]
+    try:
+        for m, _ in shown:
+            m.show_viewport = False
+        context.view_layer.update()
+        return convert.object_to_trimesh(obj, context.scene, evaluated=True)
+    finally:
+        for m, was in shown:
+            m.show_viewport = was
+        context.view_layer.update()
+
+
 def read_face(context: bpy.types.Context, obj: bpy.types.Object) -> FaceInput:
-    """The object's surface in world mm; with the scene's Use Modifiers, the evaluated
-    mesh. When modifiers change the vertex count, results go to the nearest base vertex."""
+    """The object's surface in world mm, shaped by its shape keys; with the scene's Use
+    Modifiers, the evaluated mesh. When modifiers change the vertex count, results go to
+    the nearest base vertex."""
     context.view_layer.update()
     scene = context.scene
     if not uses_modifiers(context, obj):
+        if has_shape_keys(obj):
+            return FaceInput(obj, _shaped_without_modifiers(context, obj), None, None)
         return FaceInput(obj, convert.object_to_trimesh(obj, scene), None, None)
     mesh = convert.object_to_trimesh(obj, scene, evaluated=True)
     if mesh.n_vertices == len(obj.data.vertices):
@@ -95,7 +120,8 @@ def read_face(context: bpy.types.Context, obj: bpy.types.Object) -> FaceInput:
     if mesh.n_vertices == 0:
         raise ValueError(f"The modifiers of {obj.name} leave no vertices; turn them off or "
                          "untick Use Modifiers.")
-    base = convert.object_to_trimesh(obj, scene).vertices
+    base = (_shaped_without_modifiers(context, obj) if has_shape_keys(obj)
+            else convert.object_to_trimesh(obj, scene)).vertices
     return FaceInput(obj, mesh, transfer.nearest_index(base, mesh.vertices),
                      transfer.nearest_index(mesh.vertices, base))
 

@@ -122,6 +122,8 @@ class CFR_OT_face_setup(StepsMixin, bpy.types.Operator):
     def steps(self, context) -> Iterator[str]:
         obj = context.active_object
         s = obj.cfr
+        yield "Reading the mesh"
+        inp = faces.read_face(context, obj)  # also brings the empties' matrices up to date
         tip = brow = None
         if s.nose_tip_mode == "MANUAL":
             tip = faces.landmark_mm(context, obj, NOSE_TIP)
@@ -133,8 +135,6 @@ class CFR_OT_face_setup(StepsMixin, bpy.types.Operator):
             if brow is None:
                 raise ValueError("Set the mid-brow point first (From Vertex or From "
                                  "Cursor), or switch it to Auto.")
-        yield "Reading the mesh"
-        inp = faces.read_face(context, obj)
         frame = faces.frame_of(obj, inp.mesh)
         yield "Finding the nose tip and mid-brow"
         setup = prepare_face(inp.mesh, frame, nose_tip=tip, mid_brow=brow,

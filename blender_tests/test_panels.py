@@ -1,0 +1,176 @@
+"""The panels' draw() code and the modal stepping, which a headless Blender never runs by
+itself: draw() against a recording layout that checks every property and operator it is
+given, and StepsMixin's modal path driven by hand with fake timer and Esc events."""
+
+import bpy
+from helpers import add_face, make_active
+
+from cfr_addon.blender import panels
+from cfr_addon.blender.runner import StepsMixin
+from cfr_addon.engine.mesh import MeshError
+from cfr_addon.engine.shapes import face_surface
+
+
+class _OpProps:
+    """What layout.operator() returns: only the operator's own properties may be set."""
+
+    def __init__(self, idname: str):
+        mod, name = idname.split(".")
+        rna = getattr(getattr(bpy.ops, mod), name).get_rna_type()
+        object.__setattr__(self, "_names", {p.identifier for p in rna.properties})
+
+    def __setattr__(self, key, value):
+        assert key in self._names, f"operator has no property {key!r}"
+
+
+class Layout:
+    """Records what a panel draws; fails on unknown properties and operators."""
+
+    def __init__(self, log: list):
+        self.log = log
+        self.enabled = True
+        self.active = True
+
+    def _child(self, *_, **__):
+        return Layout(self.log)
+
+    row = column = box = split = _child
+
+    def label(self, text="", icon="NONE", icon_value=0):
+        self.log.append(("label", text))
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, f"{data} has no property {name!r}"
+        self.log.append(("prop", name))
+
+    def operator(self, idname, **kw):
+        mod, name = idname.split(".")
+        assert hasattr(bpy.types, f"{mod.upper()}_OT_{name}"), idname
+        self.log.append(("operator", idname))
+        return _OpProps(idname)
+
+    def separator(self, **kw):
+        pass
+
+
+def _draw_all(context) -> list:
+    log = []
+    for cls in panels.CLASSES:
+        stub = type("P", (), {"layout": Layout(log)})()
+        cls.draw(stub, context)
+    return log
+
+
+def test_panels_draw_in_every_state_of_the_workflow(fresh_scene):
+    ctx = bpy.context
+    log = _draw_all(ctx)  # nothing selected
+    assert ("label", "Select the face mesh and make it active.") in log
+    a = add_face(face_surface(3.0), "A")
+    _draw_all(ctx)
+    a.cfr.frame_mode = "VIEW"
+    assert ("operator", "cfr.frame_from_view") in _draw_all(ctx)
+    for op in ("face_setup", "build_network", "shape_index", "auto_regions"):
+        getattr(bpy.ops.cfr, op)()
+        _draw_all(ctx)
+    fresh_scene.cfr.network_kind = "GRID"
+    assert ("prop", "grid_paths") in _draw_all(ctx)
+    b = add_face(face_surface(3.0, jitter=0.2, seed=3), "B")
+    fresh_scene.cfr.original, fresh_scene.cfr.reconstruction = a, b
+    bpy.ops.cfr.evaluate()
+    make_active(b)
+    text = " ".join(t for kind, t in _draw_all(ctx) if kind == "label")
+    assert "Global similarity: 0.9" in text and "too far OUT" in text and "too far IN" in text
+    assert "B vs A" in text and "RMS" in text
+    bpy.ops.object.mode_set(mode="EDIT")
+    text = " ".join(t for kind, t in _draw_all(ctx) if kind == "label")
+    assert "Object Mode" in text
+
+
+# ------------------------------------------------------------------ modal stepping
+class _Recorder:
+    def __init__(self):
+        self.calls = []
+
+    def __getattr__(self, name):
+        def f(*args, **kw):
+            self.calls.append((name, args))
+            return name
+        return f
+
+
+class _Ctx:
+    def __init__(self):
+        self.window_manager = _Recorder()
+        self.window = _Recorder()
+        self.workspace = _Recorder()
+
+
+class _Event:
+    def __init__(self, type_, timer=None):
+        self.type, self.timer = type_, timer
+
+
+class _Op(StepsMixin):
+    bl_label = "Test Step"
+
+    def __init__(self, fail_at=None):
+        self.written, self.reports, self.fail_at = [], [], fail_at
+
+    def report(self, level, text):
+        self.reports.append((set(level), text))
+
+    def steps(self, context):
+        for k in range(3):
+            if k == self.fail_at:
+                raise MeshError("The mesh is bad; fix it.")
+            yield f"step {k}"
+        self.written.append("result")  # writes only after the last yield
+
+
+def _drive(op, events):
+    ctx = _Ctx()
+    assert op.start_modal(ctx) == {"RUNNING_MODAL"}
+    timer = op._timer
+    out = None
+    for e in events:
+        ev = _Event(e, timer if e == "TIMER" else None)
+        out = op.modal(ctx, ev)
+        if out != {"RUNNING_MODAL"}:
+            break
+    return out, ctx
+
+
+def test_modal_path_runs_one_step_per_tick_and_writes_at_the_end():
+    op = _Op()
+    out, ctx = _drive(op, ["MOUSEMOVE", "TIMER", "TIMER", "TIMER", "TIMER"])
+    assert out == {"FINISHED"} and op.written == ["result"]
+    status = [a[0] for n, a in ctx.workspace.calls if n == "status_text_set"]
+    assert status[1:4] == ["CFR: step 0 (Esc to cancel)", "CFR: step 1 (Esc to cancel)",
+                           "CFR: step 2 (Esc to cancel)"] and status[-1] is None
+    assert ("cursor_modal_set", ("WAIT",)) in ctx.window.calls
+    assert ("cursor_modal_restore", ()) in ctx.window.calls
+    assert [n for n, _ in ctx.window_manager.calls].count("event_timer_remove") == 1
+
+
+def test_escape_cancels_with_nothing_written():
+    op = _Op()
+    out, _ = _drive(op, ["TIMER", "ESC"])
+    assert out == {"CANCELLED"} and op.written == []
+    assert "nothing was changed" in op.reports[-1][1]
+    assert op._timer is None and op._gen is None
+
+
+def test_a_user_error_in_the_modal_path_is_reported():
+    op = _Op(fail_at=1)
+    out, _ = _drive(op, ["TIMER", "TIMER", "TIMER"])
+    assert out == {"CANCELLED"} and op.written == []
+    assert op.reports == [({"ERROR"}, "The mesh is bad; fix it.")]
+
+
+def test_the_synchronous_path_is_the_same_code():
+    op = _Op()
+    ctx = _Ctx()
+    assert op.execute(ctx) == {"FINISHED"} and op.written == ["result"]
+    op = _Op(fail_at=2)
+    assert op.execute(ctx) == {"CANCELLED"} and op.written == []
+    assert op.reports == [({"ERROR"}, "The mesh is bad; fix it.")]
