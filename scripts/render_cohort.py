@@ -96,6 +96,9 @@ def render_sheet(meshes: list[tuple[str, TriMesh, np.ndarray | None, np.ndarray]
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
+    from PIL import Image  # matplotlib's own dependency: shrink to a 256-colour PNG
+
+    Image.open(path).convert("RGB").quantize(256).save(path, optimize=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -202,25 +202,39 @@ def test_thickness_at_landmarks_is_within_published_ranges(big):
     assert np.abs(bias[[names.index(c.name) for c in CONTROLS if c.range]]).max() < 0.7
 
 
+def _pca(a: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (D,) and leading k principal axes (k, D) of rows a (n, D), via the n x n Gram
+    matrix (n << D)."""
+    mu = a.mean(axis=0)
+    b = a - mu
+    w, u = np.linalg.eigh(b @ b.T)
+    o = np.argsort(w)[::-1][:k]
+    return mu, (u[:, o].T @ b) / np.sqrt(np.maximum(w[o], 1e-12))[:, None]
+
+
 @pytest.mark.slow
 def test_soft_tissue_is_partly_unpredictable_from_bone(big):
-    """A linear model from skull to face (PLSR, 5 folds) reconstructs held-out faces with
-    a mean vertex error of a couple of mm: neither ~0 (face a function of bone) nor huge."""
+    """A linear model from skull to face (PLSR on principal components fitted inside each
+    of 5 folds, scikit-learn) reconstructs held-out faces with a mean vertex error of a
+    couple of mm: neither ~0 (face a function of bone) nor near the mean face's error."""
     from sklearn.cross_decomposition import PLSRegression
     from sklearn.model_selection import KFold
 
-    X = big.skulls[:, ::7].reshape(len(big), -1)
-    Y = big.faces[:, ::5].reshape(len(big), -1)
-    err = []
+    n = len(big)
+    X = big.skulls[:, ::3].reshape(n, -1)
+    Y = big.faces[:, ::2].reshape(n, -1)
+    err, err_mean = [], []
     for tr, te in KFold(5, shuffle=True, random_state=0).split(X):
-        m = PLSRegression(n_components=8, scale=False).fit(X[tr], Y[tr])
-        d = m.predict(X[te]).reshape(len(te), -1, 3) - Y[te].reshape(len(te), -1, 3)
-        err.append(np.linalg.norm(d, axis=2).mean(axis=1))
-    e = np.concatenate(err).mean()
-    mean_face_err = np.linalg.norm(Y.reshape(len(big), -1, 3) - Y.mean(0).reshape(-1, 3),
-                                   axis=2).mean()
-    assert 1.0 < e < 4.0
-    assert e < 0.8 * mean_face_err  # the bone does predict a good part of the face
+        mx, px = _pca(X[tr], 25)
+        my, py = _pca(Y[tr], 25)
+        m = PLSRegression(n_components=5, scale=False).fit((X[tr] - mx) @ px.T,
+                                                           (Y[tr] - my) @ py.T)
+        pred = my + m.predict((X[te] - mx) @ px.T) @ py
+        err.append(np.linalg.norm((pred - Y[te]).reshape(len(te), -1, 3), axis=2).mean(1))
+        err_mean.append(np.linalg.norm((my - Y[te]).reshape(len(te), -1, 3), axis=2).mean(1))
+    e, e0 = np.concatenate(err).mean(), np.concatenate(err_mean).mean()
+    assert 1.5 < e < 4.0
+    assert e < 0.8 * e0  # the bone does predict a good part of the face
 
 
 # ---------------------------------------------------------------------- seeds

@@ -21,6 +21,7 @@ import csv
 import json
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ import numpy as np
 from . import cohort_template as T
 from .cohort_io import read_mesh, write_mesh
 from .cohort_thickness import CONTROLS
-from .cohort_variation import SubjectParams, bone_displacement, sample_subject
+from .cohort_variation import SubjectParams, WarpBasis, bone_displacement, sample_subject
 from .cohort_variation import soft_displacement as _soft
 from .mesh import MeshError, TriMesh
 
@@ -88,6 +89,11 @@ class Cohort:
 MIN_SKIN_MM = 0.6
 
 
+@lru_cache(maxsize=4)
+def _skull_warp_basis(resolution: float) -> WarpBasis:
+    return WarpBasis.at(T.build_template(resolution).skull.vertices)
+
+
 def subject_meshes(tp: T.Template, p: SubjectParams) -> tuple[np.ndarray, np.ndarray]:
     """(skull (Vs, 3), face (Vf, 3)) vertices of one subject, mm.
 
@@ -97,8 +103,7 @@ def subject_meshes(tp: T.Template, p: SubjectParams) -> tuple[np.ndarray, np.nda
     skull and that face are then moved by the subject's bone warp, and the face by its
     soft-tissue modes. Radial fields are embedded surfaces and the warp is smooth and
     invertible, so the face can neither fold nor cross the skull."""
-    x0 = tp.skull.vertices
-    skull = x0 + bone_displacement(p, x0)
+    skull = tp.skull.vertices + _skull_warp_basis(tp.resolution).displacement(p)
     means = np.array([c.mean for c in tp.controls])
     delta = tp.face_basis @ (p.thickness - means) + tp.field_basis @ p.thickness_field
     height = tp.details["fixed"] + p.nasolabial * tp.details["nasolabial"]

@@ -223,6 +223,14 @@ def sample_subject(rng: np.random.Generator, index: int, controls, n_field: int
                          nasolabial)
 
 
+def _bumps(x: np.ndarray) -> np.ndarray:
+    """(N, B) the random field's Gaussian bumps at points x (N, 3)."""
+    x = np.asarray(x, dtype=float)
+    d2 = (x * x).sum(axis=1)[:, None] - 2.0 * x @ BUMP_CENTERS.T \
+        + (BUMP_CENTERS * BUMP_CENTERS).sum(axis=1)[None, :]
+    return np.exp(-0.5 * np.maximum(d2, 0.0) / BUMP_SIGMA ** 2)
+
+
 def bone_displacement(p: SubjectParams, x: np.ndarray) -> np.ndarray:
     """(N, 3) displacement mm of the subject's bone warp at template points x (N, 3)."""
     u = np.zeros_like(np.asarray(x, dtype=float))
@@ -230,9 +238,25 @@ def bone_displacement(p: SubjectParams, x: np.ndarray) -> np.ndarray:
         c = p.bone[m.name]
         if c:
             u += c * m.field(x)
-    d2 = ((np.asarray(x)[:, None, :] - BUMP_CENTERS[None]) ** 2).sum(axis=2)
-    u += np.exp(-0.5 * d2 / BUMP_SIGMA ** 2) @ p.bumps
-    return u
+    return u + _bumps(x) @ p.bumps
+
+
+@dataclass(frozen=True, eq=False)
+class WarpBasis:
+    """The bone warp's fields precomputed at fixed points (the template skull): then a
+    subject's displacement is one contraction. fields (M, N, 3), bumps (N, B)."""
+
+    fields: np.ndarray
+    bumps: np.ndarray
+
+    @staticmethod
+    def at(x: np.ndarray) -> WarpBasis:
+        return WarpBasis(np.stack([m.field(x) for m in BONE_MODES]), _bumps(x))
+
+    def displacement(self, p: SubjectParams) -> np.ndarray:
+        """(N, 3) mm, equal to bone_displacement(p, x) at the points it was built on."""
+        c = np.array([p.bone[m.name] for m in BONE_MODES])
+        return np.einsum("m,mnc->nc", c, self.fields) + self.bumps @ p.bumps
 
 
 def soft_displacement(p: SubjectParams, x: np.ndarray) -> np.ndarray:
