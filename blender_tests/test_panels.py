@@ -174,3 +174,17 @@ def test_the_synchronous_path_is_the_same_code():
     op = _Op(fail_at=2)
     assert op.execute(ctx) == {"CANCELLED"} and op.written == []
     assert op.reports == [({"ERROR"}, "The mesh is bad; fix it.")]
+
+
+def test_the_modal_steps_see_the_current_context_not_a_stored_one(fresh_scene):
+    seen = []
+
+    class Op(_Op):
+        def steps(self, context):
+            seen.append(context.scene.name)
+            yield "one"
+            seen.append(context.view_layer.name)
+
+    out, _ = _drive(Op(), ["TIMER", "TIMER"])
+    assert out == {"FINISHED"}
+    assert seen == [bpy.context.scene.name, bpy.context.view_layer.name]

@@ -16,6 +16,7 @@ import bmesh
 import bpy
 import numpy as np
 from bpy.props import EnumProperty, StringProperty
+from mathutils import Vector
 
 from ..engine import colormaps
 from ..engine.curvature import RADIUS, SMOOTHING, principal_curvatures
@@ -173,7 +174,6 @@ class CFR_OT_frame_from_view(bpy.types.Operator):
     def execute(self, context):
         obj = context.active_object
         q = context.space_data.region_3d.view_rotation
-        from mathutils import Vector
         forward, up = q @ Vector((0, 0, 1)), q @ Vector((0, 1, 0))
         frame = faces.set_view_frame(obj, forward, up)
         e = faces.role_child(obj, NOSE_TIP)

@@ -28,6 +28,14 @@ def set_status(context: bpy.types.Context, text: str | None) -> None:
         ws.status_text_set(None if text is None else f"CFR: {text}")
 
 
+class _LiveContext:
+    """Stands for `context` inside a modal run: a Context must not be kept between
+    handler calls, so every attribute is looked up on the current bpy.context."""
+
+    def __getattr__(self, name: str):
+        return getattr(bpy.context, name)
+
+
 class StepsMixin:
     """Mixin for bpy.types.Operator subclasses (not itself registered: subclassing a
     registered operator breaks Blender's dispatch)."""
@@ -58,7 +66,7 @@ class StepsMixin:
         return self.start_modal(context)
 
     def start_modal(self, context: bpy.types.Context) -> set[str]:
-        self._gen = self.steps(context)
+        self._gen = self.steps(_LiveContext())
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.05, window=context.window)
         wm.modal_handler_add(self)
