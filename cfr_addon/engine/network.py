@@ -110,7 +110,10 @@ def _field(mesh: TriMesh, source: SurfacePoints, solver: HeatGeodesics | None) -
     return fld
 
 
-def _sample_paths(mesh: TriMesh, paths: list[GeodesicPath], radii: np.ndarray):
+def sample_paths(mesh: TriMesh, paths: list[GeodesicPath], radii: np.ndarray
+                 ) -> tuple[np.ndarray, SurfacePoints, np.ndarray]:
+    """Points at geodesic distances `radii` (C,) along each path: (R, C, 3) xyz, their
+    SurfacePoints (R*C, row-major) and nearest mesh vertices (R, C)."""
     xyz, face, bary = [], [], []
     for p in paths:  # one iteration per path
         x, sp_ = p.points_at(mesh, radii)
@@ -227,7 +230,7 @@ def geodesic_network(mesh: TriMesh, nose_tip: int | np.ndarray | SurfacePoints,
     angles = 2 * np.pi * np.arange(n_geodesics) / n_geodesics
     targets = _ray_cuts(mesh, outer, source.xyz(mesh)[0], basis, angles)
     paths = PathTracer(mesh, fld).trace(targets)
-    xyz, surface, vertex = _sample_paths(mesh, paths, radii)
+    xyz, surface, vertex = sample_paths(mesh, paths, radii)
     return GeodesicNetwork(xyz=xyz, surface=surface, vertex=vertex, radii=radii, paths=paths,
                            d_min=d_min, source=source, distance=phi, angles=angles,
                            tangent=basis)
@@ -259,22 +262,36 @@ def angle_division_targets(mesh: TriMesh, origin: np.ndarray, frame: Frame, n: i
 
 def geodesic_grid(mesh: TriMesh, nose_tip: int | np.ndarray | SurfacePoints, frame: Frame,
                   *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
-                  solver: HeatGeodesics | None = None) -> GeodesicGrid:
+                  solver: HeatGeodesics | None = None, targets: np.ndarray | None = None,
+                  step: float | None = None) -> GeodesicGrid:
     """The HF-GGR geodesic grid: (n_paths, n_steps) points, row i on the path from the
-    i-th angle-division target, column j at geodesic distance (j + 1) * d_min / n_steps."""
+    i-th angle-division target, column j at geodesic distance (j + 1) * d, d = d_min /
+    n_steps.
+
+    For faces in one template topology two options make the grid correspond better across
+    faces than the paper's per-face choices: `targets` (n_paths,) fixed boundary vertex
+    indices (e.g. the angle-division targets of the cohort's mean face) and `step` d in mm
+    (e.g. from the cohort's least d_min); points beyond a path's start are clipped to it.
+    """
     if n_paths < 3 or n_steps < 1:
         raise ValueError("need at least 3 paths and 1 step")
     source = as_source(mesh, nose_tip)
     loop = _outer_boundary(mesh)
     fld = _field(mesh, source, solver)
     origin = source.xyz(mesh)[0]
-    targets = angle_division_targets(mesh, origin, frame, n_paths, loop)
+    if targets is None:
+        targets = angle_division_targets(mesh, origin, frame, n_paths, loop)
+    else:
+        targets = np.asarray(targets, dtype=np.int64)
+        if targets.shape != (n_paths,) or targets.min() < 0 or targets.max() >= mesh.n_vertices:
+            raise ValueError(f"targets must be {n_paths} vertex indices of this mesh")
     d_min = float(fld.values[targets].min())
     if not np.isfinite(d_min) or d_min <= 0:
         raise MeshError("The nose tip is on or cut off from the outer boundary; check the "
                         "nose tip and that the face is one piece.")
-    radii = d_min * np.arange(1, n_steps + 1) / n_steps
+    d = d_min / n_steps if step is None else float(step)
+    radii = d * np.arange(1, n_steps + 1)
     paths = PathTracer(mesh, fld).trace(SurfacePoints.at_vertices(mesh, targets))
-    xyz, surface, vertex = _sample_paths(mesh, paths, radii)
+    xyz, surface, vertex = sample_paths(mesh, paths, radii)
     return GeodesicGrid(xyz=xyz, surface=surface, vertex=vertex, radii=radii, paths=paths,
                         d_min=d_min, source=source, distance=fld.values, targets=targets)

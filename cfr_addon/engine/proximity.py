@@ -67,6 +67,15 @@ class ClosestPoint:
         self.k = int(min(k, mesh.n_vertices))
         self._tree = cKDTree(mesh.vertices)
 
+    def moved(self, vertices: np.ndarray) -> ClosestPoint:
+        """The same topology with new vertex positions (V, 3): reuses the face incidence,
+        rebuilds only the k-d tree (for fitting loops that move a template)."""
+        new = ClosestPoint.__new__(ClosestPoint)
+        mesh = self.mesh.with_vertices(vertices)
+        mesh.__dict__["vertex_faces"] = self.mesh.vertex_faces  # same faces, same incidence
+        new.mesh, new.k, new._tree = mesh, self.k, cKDTree(mesh.vertices)
+        return new
+
     def query(self, points: np.ndarray) -> tuple[SurfacePoints, np.ndarray]:
         """Closest surface points (K,) to `points` (K, 3) mm and their distances (K,) mm."""
         mesh = self.mesh

@@ -1,0 +1,182 @@
+"""Leave-one-out validation of reconstruction methods on a cohort in correspondence, as the
+HF-GGR paper's section 4 (its Tables 1, 4 and 5), methods side by side on the same folds:
+
+- "hfggr": this product's HF-GGR model (model.py);
+- "pca": the classical PCA method: linear regression from skull PCA scores to face PCA
+  scores over whole faces (ridge-stabilised least squares);
+- "dense_plsr": PLSR from skull PCA scores to all face vertices (the "all points" model);
+- "mean_face": the mean training face (no skull information at all).
+
+Per subject: vertex-to-vertex Euclidean error (min, mean, max, mm), the surface deviation
+from the true face (share of area within 2.5 mm), errors per facial region, and times.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model import (
+    PCA,
+    GridSpec,
+    HFGGRModel,
+    TrainingData,
+    choose_pls_components,
+    fit_pls,
+    train,
+    training_grids,
+)
+from .similarity import deviation_map
+
+METHODS = ("hfggr", "pca", "dense_plsr", "mean_face")
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """One held-out subject under one method."""
+
+    subject: str
+    method: str
+    min_mm: float
+    mean_mm: float
+    max_mm: float
+    p95_mm: float
+    surface_mean_abs_mm: float
+    within_2_5mm: float
+    region_mean_mm: dict[str, float | None]
+    seconds_per_face: float
+    train_seconds: float
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def vertex_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """(V,) Euclidean distance between corresponding vertices, mm."""
+    return np.linalg.norm(np.asarray(pred) - np.asarray(true), axis=1)
+
+
+def _baselines(data: TrainingData, train_idx: np.ndarray, skull_explained: float,
+               face_explained: float, max_components: int, seed: int
+               ) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+    """Fitted baseline predictors skull (Vs, 3) -> face (Vf, 3) for one fold."""
+    s = len(train_idx)
+    xs = data.skulls[train_idx].reshape(s, -1)
+    xf = data.faces[train_idx].reshape(s, -1)
+    nv = data.faces.shape[1]
+    sk = PCA.fit(xs, skull_explained)
+    fa = PCA.fit(xf, face_explained)
+    zs, zf = sk.scores(xs), fa.scores(xf)
+    # classical PCA method: ridge regression of face scores on skull scores
+    lam = 1e-3 * np.trace(zs.T @ zs) / max(zs.shape[1], 1)
+    w = np.linalg.solve(zs.T @ zs + lam * np.eye(zs.shape[1]), zs.T @ zf)
+    k, _ = choose_pls_components(zs, xf, max_components, 5, seed)
+    dense = fit_pls(zs, xf, k)
+    mean_face = xf.mean(axis=0).reshape(nv, 3)
+    return {
+        "pca": lambda skull: fa.reconstruct(sk.scores(skull.ravel()) @ w)[0].reshape(nv, 3),
+        "dense_plsr": lambda skull: dense.predict(sk.scores(skull.ravel()))[0].reshape(nv, 3),
+        "mean_face": lambda skull: mean_face,
+    }
+
+
+def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
+                  methods: tuple[str, ...] = METHODS, regions: np.ndarray | None = None,
+                  region_names: tuple[str, ...] = (), n_paths: int = 40, n_steps: int = 15,
+                  skull_explained: float = 0.99, face_explained: float = 0.98,
+                  max_components: int = 15, seed: int = 0,
+                  progress: Callable[[str], None] | None = None) -> list[CaseResult]:
+    """Leave each of `subjects` (default all) out in turn, train every method on the rest,
+    reconstruct it and score it. regions: (Vf,) region index per face vertex (-1 none) with
+    names, for the per-region errors.
+
+    The geodesic grids of all faces are computed once, with one sampling pattern (boundary
+    targets and step) taken from the whole cohort's mean face: the held-out face takes part
+    in choosing where to sample (1/S of the mean shape), not in any fitted relation.
+    """
+    bad = set(methods) - set(METHODS)
+    if bad:
+        raise ValueError(f"unknown methods {sorted(bad)}; choose from {METHODS}")
+    n = len(data.skulls)
+    subjects = np.arange(n) if subjects is None else np.asarray(subjects)
+    spec0 = GridSpec(n_paths, n_steps, data.nose_tip, np.array([0.0, -1.0, 0.0]),
+                     np.array([0.0, 0.0, 1.0]))
+    t0 = time.perf_counter()
+    grids, spec = training_grids(data, spec0)
+    t_grids = time.perf_counter() - t0
+    out: list[CaseResult] = []
+    for count, i in enumerate(subjects):  # one fold per held-out subject
+        tr = np.setdiff1d(np.arange(n), [i])
+        sub = TrainingData(data.skulls[tr], data.faces[tr], data.skull_faces,
+                           data.face_faces, tuple(data.ids[j] for j in tr), data.nose_tip)
+        preds: dict[str, tuple[np.ndarray, float, float, dict]] = {}
+        if "hfggr" in methods:
+            t1 = time.perf_counter()
+            model: HFGGRModel = train(sub, n_paths=n_paths, n_steps=n_steps,
+                                      skull_explained=skull_explained,
+                                      face_explained=face_explained,
+                                      max_pls_components=max_components, seed=seed,
+                                      grids=(grids[tr], spec))
+            t_train = time.perf_counter() - t1 + t_grids * (n - 1) / n
+            rec = model.reconstruct(data.skulls[i])
+            preds["hfggr"] = (rec.vertices, rec.seconds, t_train,
+                              {"iterations": rec.iterations, "grid_residual_mm":
+                               rec.residual_mm, "mean_sd_mm": float(rec.sd_mm.mean())})
+        others = [m for m in methods if m != "hfggr"]
+        if others:
+            t1 = time.perf_counter()
+            fns = _baselines(data, tr, skull_explained, face_explained, max_components, seed)
+            t_train = time.perf_counter() - t1
+            for m in others:
+                t2 = time.perf_counter()
+                face = fns[m](data.skulls[i])
+                preds[m] = (face, time.perf_counter() - t2, t_train, {})
+        for m, (face, t_face, t_train, extra) in preds.items():
+            out.append(score_case(data, i, m, face, t_face, t_train, extra, regions,
+                                  region_names))
+        if progress is not None:
+            msg = ", ".join(f"{c.method} {c.mean_mm:.2f}" for c in out[-len(preds):])
+            progress(f"[{count + 1}/{len(subjects)}] {data.ids[i]}: mean error mm: {msg}")
+    return out
+
+
+def score_case(data: TrainingData, i: int, method: str, face: np.ndarray, t_face: float,
+               t_train: float, extra: dict, regions: np.ndarray | None,
+               region_names: tuple[str, ...]) -> CaseResult:
+    """Errors of one reconstruction of subject i."""
+    from .mesh import TriMesh
+
+    true = data.faces[i]
+    err = vertex_errors(face, true)
+    dev = deviation_map(TriMesh(face, data.face_faces), TriMesh(true, data.face_faces))
+    by_region: dict[str, float | None] = {}
+    if regions is not None:
+        for k, name in enumerate(region_names):  # six regions
+            sel = regions == k
+            by_region[name] = float(err[sel].mean()) if sel.any() else None
+    return CaseResult(data.ids[i], method, float(err.min()), float(err.mean()),
+                      float(err.max()), float(np.percentile(err, 95)),
+                      dev.overall.mean_abs_mm, dev.overall.share_within["2.5"], by_region,
+                      t_face, t_train, extra)
+
+
+def summarise(results: list[CaseResult]) -> dict[str, dict[str, float]]:
+    """Per method: the averages the paper's Table 1 reports (min, mean, max error) and more."""
+    out = {}
+    for m in sorted({r.method for r in results}):
+        rs = [r for r in results if r.method == m]
+        out[m] = {
+            "n": len(rs),
+            "min_mm": float(np.mean([r.min_mm for r in rs])),
+            "mean_mm": float(np.mean([r.mean_mm for r in rs])),
+            "max_mm": float(np.mean([r.max_mm for r in rs])),
+            "p95_mm": float(np.mean([r.p95_mm for r in rs])),
+            "within_2_5mm": float(np.mean([r.within_2_5mm for r in rs])),
+            "seconds_per_face": float(np.mean([r.seconds_per_face for r in rs])),
+            "train_seconds": float(np.mean([r.train_seconds for r in rs])),
+        }
+    return out

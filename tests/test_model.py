@@ -1,0 +1,151 @@
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from sklearn.cross_decomposition import PLSRegression
+
+from cfr_addon.engine.cohort import demo_cohort
+from cfr_addon.engine.model import (
+    PCA,
+    HFGGRModel,
+    LinearMap,
+    ModelError,
+    TrainingData,
+    choose_pls_components,
+    fit_pls,
+    train,
+)
+
+
+@pytest.fixture(scope="module")
+def cohort():
+    return demo_cohort(18, seed=1, resolution=3.0)
+
+
+@pytest.fixture(scope="module")
+def split(cohort):
+    data = TrainingData.from_cohort(cohort)
+    test = np.array([0, 7, 13])
+    tr = np.setdiff1d(np.arange(len(cohort)), test)
+    sub = TrainingData(data.skulls[tr], data.faces[tr], data.skull_faces, data.face_faces,
+                       tuple(data.ids[i] for i in tr), data.nose_tip)
+    return data, sub, test
+
+
+@pytest.fixture(scope="module")
+def model(split):
+    return train(split[1], folds=3)
+
+
+def test_pca_and_pls_building_blocks():
+    rng = np.random.default_rng(0)
+    latent = rng.normal(size=(40, 3))
+    x = latent @ rng.normal(size=(3, 30)) + 0.01 * rng.normal(size=(40, 30)) + 5.0
+    pca = PCA.fit(x, 0.999)
+    assert pca.n_modes == 3
+    assert np.allclose(pca.components @ pca.components.T, np.eye(3), atol=1e-10)
+    assert np.abs(pca.reconstruct(pca.scores(x)) - x).max() < 0.1
+    y = latent[:, :2] @ rng.normal(size=(2, 8)) + 0.05 * rng.normal(size=(40, 8))
+    k, err = choose_pls_components(x, y, 8)
+    assert k >= 2 and err[k - 1] <= err.min() + 1e-12
+    sk = PLSRegression(n_components=2, scale=False).fit(x, y)
+    assert np.allclose(LinearMap.from_pls(sk).predict(x), sk.predict(x))
+    assert np.allclose(fit_pls(x, y, 2).predict(x), sk.predict(x))
+
+
+def test_trained_model_beats_the_mean_face_on_held_out_subjects(split, model):
+    data, sub, test = split
+    assert model.grid.targets.shape == (40,) and model.grid.step > 0
+    assert model.meta["n_subjects"] == len(sub.ids)
+    mean_face = sub.faces.mean(axis=0)
+    errs, base = [], []
+    for i in test:
+        rec = model.reconstruct(data.skulls[i])
+        assert rec.vertices.shape == data.faces[i].shape and np.isfinite(rec.vertices).all()
+        assert rec.iterations >= 2 and rec.residual_mm < 5.0
+        assert np.all(rec.sd_mm > 0) and rec.sd_mm.shape == (data.faces.shape[1],)
+        errs.append(np.linalg.norm(rec.vertices - data.faces[i], axis=1).mean())
+        base.append(np.linalg.norm(mean_face - data.faces[i], axis=1).mean())
+    assert np.mean(errs) < np.mean(base)
+    # the reconstruction's face is a plausible face: within the PCA model's span
+    fp = model.face_pca
+    proj = fp.reconstruct(fp.scores(rec.vertices.ravel()))[0].reshape(-1, 3)
+    assert np.abs(proj - rec.vertices).max() < 1e-6
+
+
+def test_save_load_round_trip_is_bit_identical(split, model, tmp_path):
+    data, _, test = split
+    path = model.save(tmp_path / "m.npz")
+    back = HFGGRModel.load(path, expect_template=(data.skull_faces, data.face_faces))
+    a = model.reconstruct(data.skulls[test[0]])
+    b = back.reconstruct(data.skulls[test[0]])
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.sd_mm, b.sd_mm)
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+    assert meta["units"] == "mm" and meta["training_ids"] == list(model.meta["training_ids"])
+
+
+def _rewrite(src, dst, change):
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    change(arrays)
+    with open(dst, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def test_bad_model_files_are_refused_clearly(split, model, tmp_path):
+    data = split[0]
+    good = model.save(tmp_path / "good.npz")
+    raw = good.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelError, match="truncated"):
+        HFGGRModel.load(tmp_path / "cut.npz")
+
+    def tamper(a):
+        a["pls_coef"] = a["pls_coef"] * 1.01
+    _rewrite(good, tmp_path / "tampered.npz", tamper)
+    with pytest.raises(ModelError, match="modified or damaged"):
+        HFGGRModel.load(tmp_path / "tampered.npz")
+
+    def old_version(a):
+        m = json.loads(str(a["meta"]))
+        m["format_version"] = 99
+        a["meta"] = np.array(json.dumps(m))
+    _rewrite(good, tmp_path / "v99.npz", old_version)
+    with pytest.raises(ModelError, match="version 99"):
+        HFGGRModel.load(tmp_path / "v99.npz")
+    with pytest.raises(ModelError, match="another template"):
+        HFGGRModel.load(good, expect_template=(data.skull_faces, data.face_faces[::-1]))
+    with zipfile.ZipFile(tmp_path / "pickled.npz", "w") as zf:  # an object array: pickled
+        with zf.open("meta.npy", "w") as fh:
+            np.lib.format.write_array(fh, np.array([{"a": 1}], dtype=object),
+                                      allow_pickle=True)
+    with pytest.raises(ModelError, match="non-array"):
+        HFGGRModel.load(tmp_path / "pickled.npz")
+    with pytest.raises(ModelError, match="does not exist"):
+        HFGGRModel.load(tmp_path / "missing.npz")
+
+
+def test_partial_skull_widens_the_uncertainty_where_bone_is_missing(cohort, split, model):
+    data, _, test = split
+    i = test[1]
+    parts = np.asarray(cohort.skull_parts)
+    from cfr_addon.engine.cohort import SKULL_PARTS
+
+    mandible = parts == SKULL_PARTS.index("mandible")
+    assert mandible.any()
+    full = model.reconstruct(data.skulls[i])
+    part = model.reconstruct(data.skulls[i], observed=~mandible)
+    assert part.observed_share < 1.0
+    assert np.all(part.sd_mm >= full.sd_mm - 1e-9) and np.any(part.sd_mm > full.sd_mm)
+    # the skull scores estimated without the mandible move by about their posterior SD
+    s_full, _ = model.skull_scores(data.skulls[i])
+    s_part, cov = model.skull_scores(data.skulls[i], ~mandible)
+    z = np.abs(s_part - s_full) / np.sqrt(np.diag(cov))
+    assert np.all(z < 4.0) and np.median(z) < 2.0
+    err_full = np.linalg.norm(full.vertices - data.faces[i], axis=1).mean()
+    err_part = np.linalg.norm(part.vertices - data.faces[i], axis=1).mean()
+    assert err_part < 3 * err_full + 2.0  # still a face, not a collapse
+    with pytest.raises(ModelError, match="register it first"):
+        model.reconstruct(data.skulls[i][:-1])
