@@ -516,10 +516,12 @@ def training_grids(data: TrainingData, spec: GridSpec) -> tuple[np.ndarray, Grid
 def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
           skull_explained: float = 0.99, face_explained: float = 0.98,
           max_pls_components: int = 15, folds: int = 5, seed: int = 0,
-          cv_iterations: int = 10,
+          cv_iterations: int = 10, uncertainty: bool = True,
           grids: tuple[np.ndarray, GridSpec] | None = None, frame: Frame | None = None
           ) -> HFGGRModel:
     """Train the HF-GGR model on a cohort in correspondence (see the module docstring).
+    uncertainty=False skips the cross-validated reconstructions behind `cv_sd_mm` (zeros
+    then), e.g. inside leave-one-out validation where only the errors are wanted.
     grids: precomputed (grids (S, N * 3), spec) from `training_grids` for these subjects,
     e.g. computed once for all leave-one-out folds."""
     t0 = time.perf_counter()
@@ -563,7 +565,7 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         fold = HFGGRModel(data.skull_faces, data.face_faces, sp_, fp_, pl, spec,
                           float(cv_err[n_comp - 1]), np.zeros(nv),
                           _mean_grid(fp_, data.face_faces, spec), {})
-        for t in test_idx:  # held-out subjects of this fold: the full fit, capped
+        for t in test_idx if uncertainty else ():  # held-out subjects: full fit, capped
             face = fold.reconstruct(data.skulls[t], max_iterations=cv_iterations).vertices
             sq += ((face - data.faces[t]) ** 2).sum(axis=1)
     cv_sd = np.sqrt(sq / s)

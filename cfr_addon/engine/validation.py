@@ -74,12 +74,18 @@ def _baselines(data: TrainingData, train_idx: np.ndarray, skull_explained: float
     # classical PCA method: ridge regression of face scores on skull scores
     lam = 1e-3 * np.trace(zs.T @ zs) / max(zs.shape[1], 1)
     w = np.linalg.solve(zs.T @ zs + lam * np.eye(zs.shape[1]), zs.T @ zf)
-    k, _ = choose_pls_components(zs, xf, max_components, 5, seed)
-    dense = fit_pls(zs, xf, k)
+    # dense PLSR on all face vertices, computed exactly in the basis of all face PCA modes
+    # (the vertices lie in their span and PLS only sees X^T Y: the same fit up to NIPALS
+    # tolerance, 1e-3 relative, and thousands of times faster)
+    full = PCA.fit(xf, 1.0)
+    zall = full.scores(xf)
+    k, _ = choose_pls_components(zs, zall, max_components, 5, seed)
+    dense_s = fit_pls(zs, zall, k)
     mean_face = xf.mean(axis=0).reshape(nv, 3)
     return {
         "pca": lambda skull: fa.reconstruct(sk.scores(skull.ravel()) @ w)[0].reshape(nv, 3),
-        "dense_plsr": lambda skull: dense.predict(sk.scores(skull.ravel()))[0].reshape(nv, 3),
+        "dense_plsr": lambda skull: full.reconstruct(
+            dense_s.predict(sk.scores(skull.ravel())))[0].reshape(nv, 3),
         "mean_face": lambda skull: mean_face,
     }
 
@@ -120,7 +126,7 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
                                       skull_explained=skull_explained,
                                       face_explained=face_explained,
                                       max_pls_components=max_components, seed=seed,
-                                      grids=(grids[tr], spec))
+                                      grids=(grids[tr], spec), uncertainty=False)
             t_train = time.perf_counter() - t1 + t_grids * (n - 1) / n
             rec = model.reconstruct(data.skulls[i])
             preds["hfggr"] = (rec.vertices, rec.seconds, t_train,
