@@ -275,11 +275,11 @@ def nose_sdf(p: np.ndarray) -> np.ndarray:
     columella, skin surface (cartilage inflated by NOSE_SKIN_MM), mm."""
     q = S.mirror_x(p)
     qn = q * np.array([1.35, 1.0, 1.0])
-    dorsum = S.tube(qn, [(0, -98, 1), (0, -104, -4), (0, -108.5, -8.5)], [3.0, 4.0, 5.0])
-    vault = S.ellipsoid(q, (0, -91, -6), (10.5, 9, 13))
-    tip = S.ellipsoid(q, (0, -109.5, -11.5), (7.0, 6.5, 6.0))
-    alae = S.ellipsoid(q, (11.0, -96.5, -16.5), (4.6, 6.5, 5.2))
-    columella = S.capsule(q, (0, -108, -15.5), (0, -98, -23.0), 3.0, 3.0)
+    dorsum = S.tube(qn, [(0, -98, 1), (0, -104, -5), (0, -108.5, -11)], [3.0, 4.0, 5.0])
+    vault = S.ellipsoid(q, (0, -91, -7), (10.5, 9, 14))
+    tip = S.ellipsoid(q, (0, -109.5, -14.0), (7.0, 6.5, 6.0))
+    alae = S.ellipsoid(q, (11.5, -96.5, -18.0), (4.8, 6.5, 5.2))
+    columella = S.capsule(q, (0, -107.5, -18.0), (0, -98, -24.5), 3.0, 3.0)
     nose = S.smin(S.smin(dorsum, vault, 5.0), tip, 5.0)
     nose = S.smin(nose, alae, 4.5)
     return S.smin(nose, columella, 3.0) - NOSE_SKIN_MM

@@ -267,14 +267,18 @@ def face_landmarks(face: TriMesh, skull: TriMesh, skull_lm: dict[str, int],
     lm["glabella"] = _pick(v, sel, -y[sel])
     sel = mid[(z[mid] > zp) & (z[mid] < z[lm["glabella"]])]
     lm["nasion"] = _pick(v, sel, y[sel])
-    sel = mid[(z[mid] > -62) & (z[mid] < -36)]
-    # stomion: the deepest point between the lips (local maximum of y on the profile)
-    lm["stomion"] = _pick(v, sel, y[sel] - 0.02 * (z[sel] + 48.0) ** 2)
+    # stomion: the deepest point of the mouth line (the designed groove between the lips)
+    sel = mid[np.abs(z[mid] - MOUTH_CORNER[1]) < 2.5]
+    lm["stomion"] = _pick(v, sel, y[sel])
     zs = z[lm["stomion"]]
     sel = mid[(z[mid] > zs + 1) & (z[mid] < zs + 14)]
     lm["labrale_superius"] = _pick(v, sel, -y[sel])
-    sel = mid[(z[mid] > z[lm["labrale_superius"]]) & (z[mid] < zp)]
-    lm["subnasale"] = _pick(v, sel, y[sel])
+    # subnasale: the deepest point of the profile below the chord from the nose tip to
+    # the upper lip (the columella-lip junction)
+    ls, prn = lm["labrale_superius"], lm["pronasale"]
+    sel = mid[(z[mid] > z[ls] + 2) & (z[mid] < zp - 4)]
+    chord = y[prn] + (z[sel] - z[prn]) / (z[ls] - z[prn]) * (y[ls] - y[prn])
+    lm["subnasale"] = _pick(v, sel, y[sel] - chord)
     sel = mid[(z[mid] < zs - 1) & (z[mid] > zs - 15)]
     lm["labrale_inferius"] = _pick(v, sel, -y[sel])
     sel = mid[(z[mid] < zs - 20) & (z[mid] > -110)]
@@ -352,14 +356,14 @@ def detail_fields(face: TriMesh) -> dict[str, np.ndarray]:
         * (v[:, 1] < -70)
     # nostrils: dimples on the underside of the nose
     under = np.clip((-n[:, 2] - 0.3) / 0.3, 0.0, 1.0)
-    g -= 2.2 * under * np.exp(-((ax - 6.3) / 2.6) ** 2 - ((v[:, 1] + 105.5) / 4.2) ** 2
-                              - ((v[:, 2] + 19.0) / 4.0) ** 2)
+    g -= 2.2 * under * np.exp(-((ax - 6.5) / 2.6) ** 2 - ((v[:, 1] + 105.0) / 4.2) ** 2
+                              - ((v[:, 2] + 22.0) / 4.0) ** 2)
     # philtrum: two low ridges and the groove between them
     ph = (v[:, 2] > -44) & (v[:, 2] < -24) & (v[:, 1] < -90)
     zfade = np.exp(-((v[:, 2] + 34.0) / 7.0) ** 2)
     g += ph * zfade * (0.55 * np.exp(-((ax - 5.0) / 1.6) ** 2) - 0.35 * np.exp(-(ax / 1.8) ** 2))
     # nasolabial fold: alar base to beyond the mouth corner
-    fold = np.array([(17.5, -16.0), (22.0, -26.0), (27.0, -38.0), (30.5, -50.0),
+    fold = np.array([(18.0, -19.0), (22.5, -28.0), (27.0, -38.0), (30.5, -50.0),
                      (32.0, -58.0)])
     d, s = _curve_distance(xz, fold)
     lateral = np.clip(1.0 - s, 0.2, 1.0)
@@ -488,13 +492,31 @@ def measure_thickness(skull: TriMesh, face: TriMesh, skull_vertices: np.ndarray,
     return d - 0.5
 
 
+#: Where calibration starts: the control ball radii (mm) found by an earlier calibration
+#: at the default resolution (table means for controls not listed).
+CALIBRATION_START = {
+    "metopion": 4.78, "frontal_eminence_l": 4.53, "frontal_eminence_r": 4.53, "glabella": 5.81,
+    "nasion": 6.29, "rhinion": 2.65, "mid_philtrum": 11.20, "labrale_superius": 11.95,
+    "labrale_inferius": 3.49, "supramentale": 4.32, "pogonion": 12.86, "gnathion": 8.05,
+    "menton": 8.82, "supraorbital_l": 6.39, "supraorbital_r": 6.40, "lateral_orbit_l": 6.07,
+    "lateral_orbit_r": 6.07, "infraorbital_l": 6.88, "infraorbital_r": 6.77, "malar_l": 7.59,
+    "malar_r": 7.50, "zygion_l": 6.35, "zygion_r": 6.35, "supra_m2_l": 16.74,
+    "supra_m2_r": 17.20, "infra_m2_l": 16.51, "infra_m2_r": 16.65, "mid_masseter_l": 18.55,
+    "mid_masseter_r": 18.68, "gonion_l": 13.00, "gonion_r": 13.00, "mid_mandible_l": 10.59,
+    "mid_mandible_r": 10.57, "mental_l": 8.87, "mental_r": 8.54, "temple_l": 13.16,
+    "temple_r": 13.15, "supraglenoid_l": 9.13, "supraglenoid_r": 9.14}
+
+#: Ray-ball pairs are built for radii from PLAN_LO x to PLAN_HI x + PLAN_ADD mm of a plan;
+#: calibration rebuilds them only if a radius leaves that band.
+PLAN_LO, PLAN_HI, PLAN_ADD = 0.25, 1.5, 3.0
+
+
 def _pairs_for(fd: np.ndarray, centers: np.ndarray, t: np.ndarray) -> BallRays:
-    """Ray-ball pairs good for ball radii from 0.7 t to 1.25 t + 2 mm."""
-    return BallRays.build(fd, centers, np.minimum(1.25 * t + 2.0, 60.0), 0.7 * t)
+    return BallRays.build(fd, centers, np.minimum(PLAN_HI * t + PLAN_ADD, 60.0), PLAN_LO * t)
 
 
 def _outside_plan(t: np.ndarray, plan: np.ndarray) -> bool:
-    return bool(np.any(t > 1.25 * plan + 2.0) or np.any(t < 0.7 * plan))
+    return bool(np.any(t > PLAN_HI * plan + PLAN_ADD) or np.any(t < PLAN_LO * plan))
 
 
 @lru_cache(maxsize=4)
@@ -533,12 +555,14 @@ def build_template(resolution: float = DEFAULT_RESOLUTION) -> Template:
     fuv, ff = _lattice(h, face_domain)
     fd = A.chart_to_direction(fuv)
     organs = organ_radii(fd)
-    t_plan = ball_radii(basis, target)
+    # ---- calibrate control radii so the measured thickness meets the targets, starting
+    # from the radii an earlier calibration found (any start converges; a good one saves
+    # rounds and rebuilds of the ray-ball pairs)
+    t_ctrl = np.array([CALIBRATION_START.get(c.name, c.mean) for c in controls])
+    t_plan = ball_radii(basis, t_ctrl)
     balls = _pairs_for(fd, centers, t_plan)
     _, depth = balls.radii(t_plan, winner=True)
     smoother = RadialSmoother.build(fuv, depth)
-    # ---- calibrate control radii so the measured thickness meets the targets
-    t_ctrl = target.copy()
     details = None
     for _ in range(8):
         t_b = ball_radii(basis, t_ctrl)
@@ -551,7 +575,11 @@ def build_template(resolution: float = DEFAULT_RESOLUTION) -> Template:
             details = detail_fields(face)
         shown = apply_details(face, details["fixed"] + 0.5 * details["nasolabial"])
         meas = measure_thickness(skull, shown, ctrl_sv)
-        t_ctrl = np.clip(t_ctrl + 0.8 * (target - meas), 0.8, 60.0)
+        new = np.clip(t_ctrl + 0.8 * (target - meas), 0.8, 60.0)
+        done = np.abs(new - t_ctrl).max() < 0.05
+        t_ctrl = new
+        if done:
+            break
     t_b = ball_radii(basis, t_ctrl)
     if _outside_plan(t_b, t_plan):
         balls = _pairs_for(fd, centers, t_b)

@@ -133,11 +133,11 @@ BONE_MODES: tuple[Mode, ...] = (
 
 SOFT_MODES: tuple[Mode, ...] = (
     Mode("nose_tip_projection", 1.6, 0.4,
-         lambda x: _v(x, uy=-_gauss(x, (0, -118, -12), (9, 12, 8))), "mm forward"),
+         lambda x: _v(x, uy=-_gauss(x, (0, -118, -15), (9, 12, 8))), "mm forward"),
     Mode("nose_tip_drop", 1.3, 0.3,
-         lambda x: _v(x, uz=-_gauss(x, (0, -116, -12), (10, 10, 8))), "mm down"),
+         lambda x: _v(x, uz=-_gauss(x, (0, -116, -15), (10, 10, 8))), "mm down"),
     Mode("alar_width", 6.0, 2.0,
-         lambda x: _v(x, ux=x[:, 0] / 100.0 * _gauss(x, (0, -102, -16), (22, 14, 9))),
+         lambda x: _v(x, ux=x[:, 0] / 100.0 * _gauss(x, (0, -102, -19), (22, 14, 9))),
          "% of nose width"),
     Mode("lip_protrusion", 1.2, 0.0,
          lambda x: _v(x, uy=-_gauss(x, (0, -104, -48), (18, 8, 11))), "mm forward"),
