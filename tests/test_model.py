@@ -68,10 +68,14 @@ def test_trained_model_beats_the_mean_face_on_held_out_subjects(split, model):
         errs.append(np.linalg.norm(rec.vertices - data.faces[i], axis=1).mean())
         base.append(np.linalg.norm(mean_face - data.faces[i], axis=1).mean())
     assert np.mean(errs) < np.mean(base)
-    # the reconstruction's face is a plausible face: within the PCA model's span
+    # the reconstruction is a plausible face: a face of the PCA model, placed on the skull
+    # by a rigid motion
+    from cfr_addon.engine.registration import procrustes
+
     fp = model.face_pca
-    proj = fp.reconstruct(fp.scores(rec.vertices.ravel()))[0].reshape(-1, 3)
-    assert np.abs(proj - rec.vertices).max() < 1e-6
+    in_model = fp.reconstruct(rec.coefficients)[0].reshape(-1, 3)
+    placed = procrustes(in_model, rec.vertices).apply(in_model)
+    assert np.abs(placed - rec.vertices).max() < 1e-6
 
 
 def test_save_load_round_trip_is_bit_identical(split, model, tmp_path):
@@ -149,3 +153,26 @@ def test_partial_skull_widens_the_uncertainty_where_bone_is_missing(cohort, spli
     assert err_part < 3 * err_full + 2.0  # still a face, not a collapse
     with pytest.raises(ModelError, match="register it first"):
         model.reconstruct(data.skulls[i][:-1])
+
+
+def test_raw_skull_in_another_pose_and_without_mandible(cohort, split, model):
+    """The pipeline for a user's skull: any pose and topology, part missing."""
+    from cfr_addon.engine.cohort_variants import skull_without_mandible
+    from cfr_addon.engine.mesh import TriMesh
+    from cfr_addon.engine.reconstruct import reconstruct_skull
+
+    data, _, test = split
+    i = test[2]
+    a = np.radians(7)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    shift = np.array([25.0, -10.0, 40.0])
+    cut = skull_without_mandible(cohort, i)
+    raw = TriMesh(cut.mesh.vertices @ rot.T + shift, cut.mesh.faces)
+    out = reconstruct_skull(model, raw)
+    assert out.quality.ok and 0.05 < 1 - out.matched.mean() < 0.5
+    truth = data.faces[i] @ rot.T + shift
+    err = np.linalg.norm(out.face.vertices - truth, axis=1).mean()
+    direct = model.reconstruct(data.skulls[i])
+    err_direct = np.linalg.norm(direct.vertices - data.faces[i], axis=1).mean()
+    assert err < err_direct + 1.5, (err, err_direct)
+    assert out.sd_mm.shape == (data.faces.shape[1],)

@@ -89,3 +89,27 @@ def test_quality_flags_an_unrelated_target(faces):
                        stiffness=(50.0,), steps=2)
     assert not res.quality.ok
     assert "FAILED" in res.quality.describe()
+
+
+@pytest.mark.slow
+def test_registration_bar_on_remeshed_demo_subjects():
+    """The issue's bar: the cohort's mean template registered onto a remeshed subject lands
+    within 1 mm (mean) of the known correspondence; faces need their landmarks (smooth
+    cheeks let the template slide), skulls do not."""
+    from cfr_addon.engine.cohort import demo_cohort
+    from cfr_addon.engine.cohort_variants import remeshed_face, remeshed_skull
+    from cfr_addon.engine.mesh import TriMesh
+
+    c = demo_cohort(8, seed=0, resolution=3.0)
+    skull_tpl = TriMesh(c.skulls[1:].mean(axis=0), c.skull_faces)
+    rem = remeshed_skull(c, 0)
+    assert rem.mesh.n_vertices != skull_tpl.n_vertices
+    res = nonrigid_icp(skull_tpl, rem.mesh)
+    assert res.quality.ok
+    assert np.linalg.norm(res.vertices - c.skulls[0], axis=1).mean() < 1.0
+    face_tpl = TriMesh(c.faces[1:].mean(axis=0), c.face_faces)
+    rem = remeshed_face(c, 0)
+    idx = np.array(list(c.face_landmarks.values()))
+    res = nonrigid_icp(face_tpl, rem.mesh, landmarks=(idx, c.faces[0][idx]))
+    assert res.quality.ok
+    assert np.linalg.norm(res.vertices - c.faces[0], axis=1).mean() < 1.0

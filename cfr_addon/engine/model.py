@@ -48,6 +48,7 @@ from .network import (
     sample_paths,
 )
 from .proximity import ClosestPoint
+from .registration import Rigid, generalized_procrustes, procrustes
 from .tracing import PathTracer
 
 FORMAT = "cfr-hfggr-model"
@@ -251,9 +252,10 @@ class HFGGRModel:
     def reconstruct(self, skull: np.ndarray, observed: np.ndarray | None = None, *,
                     update: str = "closest", max_iterations: int | None = None,
                     tol_mm: float = 0.05) -> Reconstruction:
-        """Predict the face of a skull (Vs, 3) mm in template correspondence and in the
-        model's frame (registration brings raw skulls there). observed (Vs,) bool marks
-        the skull vertices that carry evidence (default all).
+        """Predict the face of a skull (Vs, 3) mm in template correspondence (registration
+        brings raw skulls there), in any pose: it is aligned to the model's mean skull by
+        rigid Procrustes and the face returned in the skull's own frame. observed (Vs,)
+        bool marks the skull vertices that carry evidence (default all).
 
         The face coefficients are fitted to the predicted grid, starting from the mean
         face's grid positions; then the grid on the current face is found again and the fit
@@ -272,6 +274,11 @@ class HFGGRModel:
                              f"has {len(self.skull_pca.mean) // 3}; register it first.")
         if not np.isfinite(sk[observed] if observed is not None else sk).all():
             raise MeshError("The skull has NaN or infinite coordinates.")
+        # into the model's frame: rigid Procrustes onto the mean skull (observed part)
+        w = None if observed is None else np.asarray(observed, dtype=np.float64)
+        to_model = procrustes(sk, self.skull_pca.mean.reshape(-1, 3), weights=w)
+        back = Rigid(to_model.rotation.T, -to_model.translation @ to_model.rotation)
+        sk = to_model.apply(sk)
         scores, cov_s = self.skull_scores(sk, observed)
         target = self.predict_grid(scores)
         fp = self.face_pca
@@ -300,8 +307,8 @@ class HFGGRModel:
         residual = float(np.sqrt(((fitted - target) ** 2).sum(axis=1).mean()))
         sd = self._predictive_sd(k_mat, comps, cov_s)
         obs_share = 1.0 if observed is None else float(np.mean(observed))
-        return Reconstruction(face, sd, target, fitted, mu, iterations, residual, obs_share,
-                              time.perf_counter() - t0)
+        return Reconstruction(back.apply(face), sd, back.apply(target), back.apply(fitted), mu,
+                              iterations, residual, obs_share, time.perf_counter() - t0)
 
     def _fit_coefficients(self, b: sp.csr_matrix, mean: np.ndarray, comps: np.ndarray,
                           target: np.ndarray, want_map: bool = False
@@ -535,6 +542,13 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     else:
         y, spec = grids
     t_grid = time.perf_counter() - t0
+    # one common frame: each subject's skull (and with it its face and grid) rigidly
+    # aligned to the mean skull; new skulls are aligned the same way before prediction
+    fits, _ = generalized_procrustes(data.skulls)
+    skulls = np.stack([f.apply(x) for f, x in zip(fits, data.skulls, strict=True)])
+    faces = np.stack([f.apply(x) for f, x in zip(fits, data.faces, strict=True)])
+    y = np.stack([f.apply(g.reshape(-1, 3)).ravel() for f, g in zip(fits, y, strict=True)])
+    data = replace(data, skulls=skulls, faces=faces)
     xs = data.skulls.reshape(s, -1)
     xf = data.faces.reshape(s, -1)
     skull_pca = PCA.fit(xs, skull_explained)

@@ -219,15 +219,18 @@ class NonRigidResult:
     quality: RegistrationQuality
 
 
-#: Stiffness schedule (relative; multiplied by the template's mean edge length squared
-#: inverse so it does not depend on units) and steps per stiffness.
-STIFFNESS = (50.0, 20.0, 8.0, 4.0, 2.0, 1.0)
+#: Stiffness schedule and steps per stiffness level. Measured on the demo cohort (mean
+#: template onto a remeshed subject, error against the known correspondence): ending at
+#: 20 keeps sliding small (face with landmarks 0.97 mm, skull 0.81 mm without) at a
+#: residual of 0.1 mm; ending at 1 fitted the surface to 0.00 mm but slid 1.9 / 0.9 mm.
+STIFFNESS = (200.0, 100.0, 50.0, 20.0)
+STEPS = 2
 
 
 def nonrigid_icp(template: TriMesh, target: TriMesh, *,
                  landmarks: tuple[np.ndarray, np.ndarray] | None = None,
-                 stiffness: tuple[float, ...] = STIFFNESS, steps: int = 3,
-                 gamma: float = 1.0, landmark_weight: float = 10.0,
+                 stiffness: tuple[float, ...] = STIFFNESS, steps: int = STEPS,
+                 gamma: float = 1.0, landmark_weight: float = 100.0,
                  max_angle_deg: float = 60.0, max_dist: float | None = None,
                  max_unmatched: float = 0.2) -> NonRigidResult:
     """Optimal-step non-rigid ICP of `template` onto `target` (both mm, roughly aligned).
@@ -292,3 +295,28 @@ def nonrigid_icp(template: TriMesh, target: TriMesh, *,
     q, _, dist, ok = matcher.match(v, _normals(template, v), max_dist)
     quality = _quality(dist, ok, target, max_unmatched=max_unmatched)
     return NonRigidResult(v, ok, quality)
+
+
+def generalized_procrustes(shapes: np.ndarray, iterations: int = 5
+                           ) -> tuple[list[Rigid], np.ndarray]:
+    """Rigid generalised Procrustes alignment of shapes (S, V, 3) in correspondence, true
+    size kept: the transforms (one per shape, shape -> common frame) and the mean (V, 3).
+    The common frame is that of the plain mean of the inputs (so a cohort keeps its
+    orientation and position)."""
+    x = np.asarray(shapes, dtype=np.float64)
+    ref = x.mean(axis=0)
+    mean = ref
+    fits = [Rigid.identity()] * len(x)
+    for _ in range(iterations):  # a few alternations of fit and mean
+        fits = [procrustes(s, mean) for s in x]  # one small SVD per shape
+        aligned = np.stack([f.apply(s) for f, s in zip(fits, x, strict=True)])
+        new = aligned.mean(axis=0)
+        # keep the mean where the inputs were, so the cohort's frame is preserved
+        back = procrustes(new, ref)
+        new = back.apply(new)
+        moved = np.abs(new - mean).max()
+        mean = new
+        if moved < 1e-6:
+            break
+    fits = [procrustes(s, mean) for s in x]
+    return fits, mean
