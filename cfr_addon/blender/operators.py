@@ -9,7 +9,6 @@ value" (NaN, region -1, grey).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 
 import bmesh
@@ -18,7 +17,6 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 from mathutils import Vector
 
-from ..engine import colormaps
 from ..engine.curvature import RADIUS, SMOOTHING, principal_curvatures
 from ..engine.evaluation import evaluate
 from ..engine.geodesic import HeatGeodesics
@@ -27,23 +25,23 @@ from ..engine.mesh import MeshError, compose, drop_degenerate_faces, weld_vertic
 from ..engine.network import geodesic_grid, geodesic_network, tangent_basis
 from ..engine.proximity import closest_points
 from ..engine.regions import REGIONS, UNLABELLED, labels_from_weights, vertex_regions
-from ..engine.tracing import iso_lines
-from . import convert, faces
-from .faces import MID_BROW, NETWORK, NOSE_TIP
+from . import convert, faces, layers
+from .faces import MID_BROW, NOSE_TIP
+from .layers import (  # noqa: F401  (the layer names, also imported from here)
+    ATTR_DEVIATION,
+    ATTR_DISTANCE,
+    ATTR_REGION,
+    ATTR_SHAPE_INDEX,
+    COLOR_DEVIATION,
+    COLOR_LAYERS,
+    COLOR_REGIONS,
+    COLOR_SHAPE_INDEX,
+    COLOR_SIMILARITY,
+    GROUPS,
+    evaluation_properties,
+)
 from .runner import StepsMixin, set_status
 from .transfer import prepared_to_input
-
-# Names Blender shows (DESIGN.md): keep them stable.
-ATTR_DISTANCE = "cfr_geodesic_distance"
-ATTR_SHAPE_INDEX = "cfr_shape_index"
-ATTR_REGION = "cfr_region"
-ATTR_DEVIATION = "cfr_deviation_mm"
-COLOR_SHAPE_INDEX = "CFR Shape Index"
-COLOR_REGIONS = "CFR Regions"
-COLOR_SIMILARITY = "CFR Similarity"
-COLOR_DEVIATION = "CFR Deviation"
-GROUPS = [f"CFR_{r}" for r in REGIONS]
-COLOR_LAYERS = (COLOR_SHAPE_INDEX, COLOR_REGIONS, COLOR_SIMILARITY, COLOR_DEVIATION)
 
 _OPTIONS = {"REGISTER", "UNDO"}
 
@@ -88,18 +86,6 @@ def _poll(cls, why: str | None) -> bool:
         cls.poll_message_set(why)
         return False
     return True
-
-
-def _region_weights(labels: np.ndarray) -> np.ndarray:
-    """(V, 6) float32: 1 in the column of each vertex's region, 0 elsewhere."""
-    lab = np.asarray(labels)
-    return (lab[:, None] == np.arange(len(REGIONS))[None]).astype(np.float32)
-
-
-def _write_regions(obj, labels_base: np.ndarray) -> None:
-    me = obj.data
-    convert.set_int_attribute(me, ATTR_REGION, labels_base)
-    convert.set_color_attribute(me, COLOR_REGIONS, colormaps.region_rgba(labels_base))
 
 
 def _report_status(op, context, text: str) -> None:
@@ -253,20 +239,6 @@ class CFR_OT_landmark_from_cursor(bpy.types.Operator):
 
 
 # ====================================================================== network
-def _sampling_lines(mesh, sampling) -> list[np.ndarray]:
-    """Display lines, mm: every traced path (boundary -> nose tip) and every piece of each
-    iso-geodesic at the sampling's radii (loops closed)."""
-    lines = [p.xyz for p in sampling.paths if len(p.xyz) >= 2]
-    radii = np.asarray(sampling.radii, dtype=np.float64).copy()
-    radii[-1] *= 1 - 1e-9  # the outermost ring touches the rim: stay just inside
-    for r in radii:  # n rings
-        for piece in iso_lines(mesh, sampling.distance, r):
-            xyz = np.vstack([piece.xyz, piece.xyz[:1]]) if piece.closed else piece.xyz
-            if len(xyz) >= 2:
-                lines.append(xyz)
-    return lines
-
-
 class CFR_OT_build_network(StepsMixin, bpy.types.Operator):
     """Trace the geodesic network (or HF-GGR grid) from the nose tip: creates
     <face>.network and the cfr_geodesic_distance attribute (mm)"""
@@ -296,19 +268,9 @@ class CFR_OT_build_network(StepsMixin, bpy.types.Operator):
             yield "Tracing geodesics and iso-geodesics"
             samp = geodesic_network(m, setup.nose_tip, setup.mid_brow,
                                     n_geodesics=s.n_geodesics, n_iso=s.n_iso, solver=solver)
-        lines = _sampling_lines(m, samp)
         dist = _to_base(inp, setup, samp.distance, np.nan)
         # write
-        net = convert.polylines_to_object(obj.name + ".network", lines, context.scene,
-                                          obj.users_collection[0]
-                                          if obj.users_collection else None)
-        faces.set_role_child(obj, NETWORK, net)
-        net.show_in_front = True
-        net["cfr_kind"] = s.network_kind.lower()
-        net["cfr_shape"] = list(samp.shape)
-        net["cfr_d_min_mm"] = float(samp.d_min)
-        net["cfr_radii_mm"] = [float(r) for r in samp.radii]
-        net["cfr_points_mm"] = samp.xyz.astype(np.float64).ravel().tolist()
+        net = layers.write_network(context, obj, m, samp, s.network_kind.lower())
         convert.set_float_attribute(obj.data, ATTR_DISTANCE, dist)
         obj.data.update()
         rows, cols = samp.shape
@@ -342,10 +304,8 @@ class CFR_OT_shape_index(StepsMixin, bpy.types.Operator):
                                     smoothing=(mm / h) if mm > 0 else SMOOTHING)
         si = np.where(curv.valid, curv.shape_index, np.nan)
         si_base = _to_base(inp, rep, si, np.nan)
-        rgba = colormaps.SHAPE_INDEX.rgba(si_base, 0.0, 1.0)
         # write
-        convert.set_float_attribute(obj.data, ATTR_SHAPE_INDEX, si_base)
-        convert.set_color_attribute(obj.data, COLOR_SHAPE_INDEX, rgba)
+        layers.write_shape_index(obj.data, si_base)
         n_bad = int(np.isnan(si_base).sum())
         extra = f"; {n_bad} vertices without an estimate (grey)" if n_bad else ""
         _report_status(self, context, f"Shape index on {obj.name}{extra}.")
@@ -391,10 +351,8 @@ class CFR_OT_auto_regions(StepsMixin, bpy.types.Operator):
         yield "Labelling regions"
         lab = vertex_regions(m, fld, basis, scale)
         lab_base = _to_base(inp, setup, lab, UNLABELLED).astype(np.int64)
-        weights = _region_weights(lab_base)
         # write
-        convert.set_vertex_groups(obj, GROUPS, weights)
-        _write_regions(obj, lab_base)
+        layers.write_regions(obj, lab_base, groups=True)
         counts = np.bincount(lab_base[lab_base >= 0], minlength=len(REGIONS))
         _report_status(self, context, "Regions: " + ", ".join(
             f"{r} {c}" for r, c in zip(REGIONS, counts, strict=False)) + " vertices.")
@@ -419,7 +377,7 @@ class CFR_OT_regions_from_groups(bpy.types.Operator):
     def execute(self, context):
         obj = context.active_object
         lab = labels_from_weights(convert.get_vertex_groups(obj, GROUPS))
-        _write_regions(obj, lab)
+        layers.write_regions(obj, lab, groups=False)
         n = int((lab == UNLABELLED).sum())
         self.report({"INFO"}, f"Regions updated from the groups; {n} vertices unlabelled.")
         return {"FINISHED"}
@@ -437,37 +395,6 @@ def _eval_problem(context) -> str | None:
     if s.original == s.reconstruction:
         return "Pick two different objects: the original and the reconstruction."
     return None
-
-
-def _float_or_nan(x) -> float:
-    return float("nan") if x is None else float(x)
-
-
-def evaluation_properties(ev, original_name: str, dev_range: float, sim_floor: float
-                          ) -> dict:
-    """The custom properties stored on the reconstruction (all numbers; NaN = undefined,
-    the reason is in cfr_evaluation's JSON)."""
-    sim, dev = ev.similarity, ev.deviation
-    props = {"cfr_evaluated_against": original_name,
-             "cfr_labels_from": ev.label_source,
-             "cfr_similarity_global": _float_or_nan(sim.global_)}
-    for r in REGIONS:
-        props[f"cfr_similarity_{r}"] = _float_or_nan(sim.local[r])
-    o = dev.overall
-    props.update({
-        "cfr_deviation_mean_mm": o.mean_mm, "cfr_deviation_mean_abs_mm": o.mean_abs_mm,
-        "cfr_deviation_rms_mm": o.rms_mm, "cfr_deviation_p95_abs_mm": o.p95_abs_mm,
-        "cfr_deviation_covered_share": float(dev.covered_share),
-        "cfr_deviation_range_mm": float(dev_range), "cfr_similarity_floor": float(sim_floor),
-    })
-    for band, share in o.share_within.items():
-        props[f"cfr_deviation_within_{band}mm"] = float(share)
-    for r in REGIONS:
-        st = dev.by_region[r]
-        props[f"cfr_deviation_{r}_mean_mm"] = float("nan") if st is None else st.mean_mm
-        props[f"cfr_deviation_{r}_rms_mm"] = float("nan") if st is None else st.rms_mm
-    props["cfr_evaluation"] = json.dumps(ev.summary(), default=float)
-    return props
 
 
 class CFR_OT_evaluate(StepsMixin, bpy.types.Operator):
@@ -505,19 +432,9 @@ class CFR_OT_evaluate(StepsMixin, bpy.types.Operator):
         rs = ev.reconstruction.setup
         dev = _to_base(b, rs, ev.deviation.signed_mm, np.nan)
         vlab = _to_base(b, rs, ev.vertex_labels, UNLABELLED).astype(np.int64)
-        scores = np.array([_float_or_nan(ev.similarity.local[r]) for r in REGIONS])
-        per_vertex = np.where(vlab >= 0, scores[np.clip(vlab, 0, None)], np.nan)
         rng, floor = float(s.deviation_range_mm), float(s.similarity_min)
-        dev_rgba = colormaps.DEVIATION.rgba(dev, -rng, rng)
-        sim_rgba = colormaps.SIMILARITY.rgba(per_vertex, floor, 1.0)
-        props = evaluation_properties(ev, orig.name, rng, floor)
         # write
-        me = recon.data
-        convert.set_float_attribute(me, ATTR_DEVIATION, dev)
-        convert.set_color_attribute(me, COLOR_SIMILARITY, sim_rgba, make_active=False)
-        convert.set_color_attribute(me, COLOR_DEVIATION, dev_rgba)
-        for k, v in props.items():
-            recon[k] = v
+        layers.write_evaluation(recon, ev, dev, vlab, orig.name, rng, floor)
         g = ev.similarity.global_
         gs = "undefined" if g is None else f"{g:.3f}"
         _report_status(self, context, f"{recon.name}: global similarity {gs}, deviation "
