@@ -1,0 +1,273 @@
+"""Batch bookkeeping for the headless command line (pure Python, no bpy): cases and their
+ids, splitting a batch into independent tasks (shards), per-case result records on disk
+(what --resume and the merge step read), progress lines with elapsed time and ETA, and
+running shards as parallel worker processes.
+
+An output folder of a batch command holds one record per case in `cases/<id>.json`
+(written atomically when the case ends, "ok" or "failed" with its reason), the case's
+files in `<id>/`, and the report built from all records. A record is the unit of work:
+any number of processes (``--jobs``, GNU parallel, a Slurm job array) can fill one folder,
+each with its own shard of the cases, and ``merge`` builds the report afterwards.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+RECORDS = "cases"
+OK, FAILED = "ok", "failed"
+
+
+# ====================================================================== cases
+@dataclass(frozen=True)
+class Case:
+    """One unit of work: id (file-name safe), inputs name -> file path, extra columns."""
+
+    id: str
+    inputs: dict[str, str]
+    extra: dict = field(default_factory=dict)
+
+
+def safe_id(text: str) -> str:
+    """A file-name safe case id from a name (letters, digits, '-', '_', '.')."""
+    s = re.sub(r"[^A-Za-z0-9._-]+", "_", str(text).strip()).strip("._")
+    return s or "case"
+
+
+def unique_ids(names: Sequence[str]) -> list[str]:
+    """safe_id of each name, with _2, _3 ... appended to repeats (in order)."""
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:  # one per case
+        base = safe_id(n)
+        k = seen.get(base, 0) + 1
+        seen[base] = k
+        out.append(base if k == 1 else f"{base}_{k}")
+    return out
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """'K/N' -> (K, N), 0 <= K < N: task K of N (0-based, as Slurm's --array=0-(N-1))."""
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", str(text))
+    if not m:
+        raise ValueError(f"--shard takes K/N (task K of N, from 0), got {text!r}.")
+    k, n = int(m.group(1)), int(m.group(2))
+    if n < 1 or not 0 <= k < n:
+        raise ValueError(f"--shard {text}: K must be 0 ... N-1 and N at least 1.")
+    return k, n
+
+
+def shard(cases: Sequence, k: int, n: int) -> list:
+    """The cases of task k of n: every n-th case from the k-th (round robin, so slow and
+    fast cases spread over the tasks when the list is ordered by size or name)."""
+    return list(cases[k::n])
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(chunk), b""):  # 1 MB blocks
+            h.update(block)
+    return h.hexdigest()
+
+
+def describe_inputs(case: Case) -> dict[str, dict]:
+    """name -> {path, bytes, sha256} of the case's input files (missing files: exists
+    False, so the case fails with its own reason rather than here)."""
+    out = {}
+    for name, p in case.inputs.items():
+        path = Path(p)
+        if path.is_file():
+            out[name] = {"path": str(path), "bytes": path.stat().st_size,
+                         "sha256": sha256_file(path)}
+        else:
+            out[name] = {"path": str(path), "exists": False}
+    return out
+
+
+def fingerprint(inputs: dict[str, dict], parameters: dict) -> str:
+    """One hash of the input checksums and the parameters that change a case's result:
+    a finished case with the same fingerprint need not be run again."""
+    key = {"inputs": {k: v.get("sha256") for k, v in sorted(inputs.items())},
+           "parameters": parameters}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
+
+
+# ==================================================================== records
+def record_path(out_dir: str | Path, case_id: str) -> Path:
+    return Path(out_dir) / RECORDS / f"{case_id}.json"
+
+
+def write_json_atomic(path: str | Path, obj, indent: int | None = 1) -> Path:
+    """Write JSON to a temporary file beside `path`, then rename it over `path`: readers
+    (another task, merge, --resume) see the old file or the new one, never half of it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=indent, allow_nan=False))
+    os.replace(tmp, path)
+    return path
+
+
+def read_record(path: str | Path) -> dict | None:
+    """A case record, or None if it is missing or unreadable (a killed task)."""
+    try:
+        rec = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and "id" in rec and "status" in rec else None
+
+
+def read_records(out_dirs: Sequence[str | Path]) -> list[dict]:
+    """All case records of the folders, sorted by id; a case in several folders keeps its
+    newest record. Each record gets `_dir`, the folder it came from."""
+    best: dict[str, dict] = {}
+    for d in out_dirs:  # a few folders
+        folder = Path(d) / RECORDS
+        if not folder.is_dir():
+            continue
+        for p in sorted(folder.glob("*.json")):  # one per case
+            rec = read_record(p)
+            if rec is None:
+                continue
+            rec["_dir"] = str(Path(d))
+            old = best.get(rec["id"])
+            if old is None or rec.get("finished", 0) >= old.get("finished", 0):
+                best[rec["id"]] = rec
+    return [best[k] for k in sorted(best)]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a run does with its cases: `todo` to run, `skip` finished with the same inputs
+    and parameters (--resume), `refused` (case, reason) that must not be touched."""
+
+    todo: list
+    skip: list
+    refused: list
+
+
+def plan_cases(cases: Sequence[Case], out_dir: str | Path, prints: dict[str, str], *,
+               resume: bool, overwrite: bool) -> Plan:
+    """Decide per case (prints: case id -> fingerprint of its inputs and parameters).
+
+    Nothing is overwritten without `overwrite`: a case with results on disk is skipped
+    under `resume` when its record is "ok" with the same fingerprint, run again when it
+    failed (its outputs are incomplete), and refused when its inputs or parameters changed;
+    without either flag any existing result refuses the case."""
+    todo, skip, refused = [], [], []
+    for c in cases:  # one per case
+        rec_p = record_path(out_dir, c.id)
+        exists = rec_p.exists() or (Path(out_dir) / c.id).exists()
+        if overwrite or not exists:
+            todo.append(c)
+            continue
+        if not resume:
+            refused.append((c, f"results exist in {Path(out_dir) / c.id}; pass --resume to "
+                               "skip finished cases or --overwrite to redo them"))
+            continue
+        rec = read_record(rec_p)
+        if rec is None or rec.get("status") != OK:
+            todo.append(c)  # failed or killed: outputs incomplete, run it again
+        elif rec.get("fingerprint") == prints.get(c.id):
+            skip.append(c)
+        else:
+            refused.append((c, "its inputs or parameters changed since it finished; pass "
+                               "--overwrite to redo it"))
+    return Plan(todo, skip, refused)
+
+
+# =================================================================== progress
+def format_duration(seconds: float) -> str:
+    """'0:07', '12:03', '1:02:03'."""
+    s = round(max(seconds, 0.0))
+    h, rem = divmod(s, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def eta_seconds(elapsed: float, done: int, total: int) -> float | None:
+    """Remaining time at the mean pace so far (None before the first case)."""
+    if done <= 0:
+        return None
+    return elapsed / done * max(total - done, 0)
+
+
+class Progress:
+    """One line per finished case: "[3/10] S003: ok (4.2 s) | elapsed 0:12 | ETA 0:28"."""
+
+    def __init__(self, total: int, *, label: str = "", stream: TextIO | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.total, self.done, self.label = int(total), 0, label
+        self.stream = sys.stdout if stream is None else stream
+        self.clock = clock
+        self.t0 = clock()
+
+    def line(self, case_id: str, status: str, seconds: float, note: str = "") -> str:
+        self.done += 1
+        el = self.clock() - self.t0
+        eta = eta_seconds(el, self.done, self.total)
+        tag = f"[{self.done}/{self.total}{' ' + self.label if self.label else ''}]"
+        text = f"{tag} {case_id}: {status} ({seconds:.1f} s)"
+        if note:
+            text += f" {note}"
+        text += f" | elapsed {format_duration(el)}"
+        if eta is not None and self.done < self.total:
+            text += f" | ETA {format_duration(eta)}"
+        print(text, file=self.stream, flush=True)
+        return text
+
+
+# ==================================================================== workers
+def without_option(argv: Sequence[str], name: str, takes_value: bool = True) -> list[str]:
+    """argv without `name` (as '--name V', '--name=V' or a bare flag)."""
+    out, skip = [], False
+    for a in argv:  # a few dozen arguments
+        if skip:
+            skip = False
+            continue
+        if a == name:
+            skip = takes_value
+            continue
+        if takes_value and a.startswith(name + "="):
+            continue
+        out.append(a)
+    return out
+
+
+def worker_commands(launcher: Sequence[str], argv: Sequence[str], n: int) -> list[list[str]]:
+    """The command lines of n workers: `launcher` (the interpreter and script, e.g.
+    [python, cfr.py] or [blender, -b, -P, cfr.py, --]) + argv without --jobs + --shard
+    k/n --worker (a worker writes case records and no report)."""
+    base = without_option(argv, "--jobs")
+    base = without_option(base, "--shard")
+    return [[*launcher, *base, "--shard", f"{k}/{n}", "--worker"] for k in range(n)]
+
+
+def worker_env(n_jobs: int, env: dict | None = None) -> dict:
+    """The environment for one of n_jobs workers: BLAS/OpenMP threads shared out over the
+    cores (unless the caller set them), so n workers do not each start one per core."""
+    env = dict(os.environ if env is None else env)
+    threads = str(max(1, (os.cpu_count() or 1) // max(n_jobs, 1)))
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(k, threads)
+    return env
+
+
+def run_workers(commands: Sequence[Sequence[str]], env: dict | None = None,
+                cwd: str | Path | None = None) -> list[int]:
+    """Start every command at once and wait for all; their output goes to ours. Returns
+    the exit codes in order."""
+    procs = [subprocess.Popen(list(c), env=env, cwd=cwd) for c in commands]
+    return [p.wait() for p in procs]
