@@ -47,7 +47,7 @@ from .network import (
     geodesic_grid,
     sample_paths,
 )
-from .proximity import ClosestPoint
+from .proximity import LocalClosest
 from .registration import Rigid, generalized_procrustes, procrustes
 from .tracing import PathTracer
 
@@ -288,7 +288,9 @@ class HFGGRModel:
         b = _bary_matrix(self.mean_grid, self.face_faces, nv)
         iterations = 0
         face = mean
-        query = ClosestPoint(TriMesh(mean, self.face_faces), k=4)
+        if update == "closest":
+            near = self._local_closest()  # starts at the mean grid's faces, walks with it
+            prev = self.mean_grid.face
         while True:  # fitting iterations
             iterations += 1
             mu, _ = self._fit_coefficients(b, mean, comps, target)
@@ -298,7 +300,8 @@ class HFGGRModel:
             if iterations >= max_iterations or (iterations > 1 and moved < tol_mm):
                 break
             if update == "closest":
-                pts, _ = query.moved(face).query(target)
+                pts, _ = near.query(face, target, prev)
+                prev = pts.face
                 b = _bary_matrix(pts, self.face_faces, nv)
             else:
                 _, b = face_grid(face, self.face_faces, self.grid)
@@ -309,6 +312,14 @@ class HFGGRModel:
         obs_share = 1.0 if observed is None else float(np.mean(observed))
         return Reconstruction(back.apply(face), sd, back.apply(target), back.apply(fitted), mu,
                               iterations, residual, obs_share, time.perf_counter() - t0)
+
+    def _local_closest(self) -> LocalClosest:
+        """Cached local closest-point search on the face template (topology only)."""
+        cache = self.__dict__.get("_near")
+        if cache is None:
+            cache = LocalClosest(self.face_faces, len(self.face_pca.mean) // 3)
+            object.__setattr__(self, "_near", cache)
+        return cache
 
     def _fit_coefficients(self, b: sp.csr_matrix, mean: np.ndarray, comps: np.ndarray,
                           target: np.ndarray, want_map: bool = False

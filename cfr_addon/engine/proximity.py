@@ -10,6 +10,7 @@ handles and k >= 8; a larger k costs time linearly).
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .mesh import SurfacePoints, TriMesh
@@ -104,3 +105,39 @@ def closest_points(mesh: TriMesh, points: np.ndarray, k: int = 8
                    ) -> tuple[SurfacePoints, np.ndarray]:
     """One-off closest-point query; see `ClosestPoint`."""
     return ClosestPoint(mesh, k).query(points)
+
+
+class LocalClosest:
+    """Closest points near a previous answer on a mesh whose vertices move but whose
+    topology does not (fitting loops): candidates are the faces sharing a vertex with the
+    previous closest face or its neighbours (two face rings), so no k-d tree is rebuilt
+    per step."""
+
+    def __init__(self, faces: np.ndarray, n_vertices: int, rings: int = 2):
+        f = np.asarray(faces, dtype=np.int64)
+        nf = len(f)
+        vf = sp.csr_matrix((np.ones(f.size), (f.ravel(), np.repeat(np.arange(nf), 3))),
+                           shape=(n_vertices, nf))
+        ring = (vf.T @ vf).astype(bool).tocsr()
+        near = ring
+        for _ in range(rings - 1):
+            near = (near @ ring).astype(bool).tocsr()
+        self.faces = f
+        self._near = near
+
+    def query(self, vertices: np.ndarray, points: np.ndarray, previous: np.ndarray
+              ) -> tuple[SurfacePoints, np.ndarray]:
+        """Closest points (K,) to points (K, 3) among faces near `previous` (K,) faces."""
+        near = self._near
+        start, count = near.indptr[previous], np.diff(near.indptr)[previous]
+        owner = np.repeat(np.arange(len(previous)), count)
+        offset = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)
+        cand = near.indices[start[owner] + offset]
+        tri = vertices[self.faces[cand]]
+        q = np.asarray(points)[owner]
+        bary = closest_on_triangles(q, tri[:, 0], tri[:, 1], tri[:, 2])
+        d = np.linalg.norm(np.einsum("nj,njc->nc", bary, tri) - q, axis=1)
+        order = np.lexsort((d, owner))
+        first = np.r_[True, owner[order][1:] != owner[order][:-1]]
+        best = order[first]
+        return SurfacePoints(cand[best], bary[best]), d[best]
