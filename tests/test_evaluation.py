@@ -82,3 +82,12 @@ def test_user_labels_replace_the_automatic_ones(face):
     assert e2.label_source == "user+automatic"
     with pytest.raises(ValueError, match="one entry per original vertex"):
         evaluate(face, face, user_labels=labels[:-1])
+
+
+def test_manual_landmarks_are_used(face):
+    auto = evaluate(face, face)
+    mb = auto.original.setup.mid_brow + [15.0, 0.0, 0.0]  # turn the initial direction
+    manual = evaluate(face, face, original_mid_brow=mb, reconstruction_mid_brow=mb)
+    assert np.allclose(manual.original.setup.mid_brow, mb)
+    assert not np.allclose(manual.original.network.xyz, auto.original.network.xyz)
+    assert manual.similarity.global_ == pytest.approx(1.0, abs=1e-12)

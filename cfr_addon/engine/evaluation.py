@@ -134,12 +134,15 @@ class Evaluation:
 def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None = None,
              original_nose_tip: int | np.ndarray | None = None,
              reconstruction_nose_tip: int | np.ndarray | None = None,
+             original_mid_brow: np.ndarray | None = None,
+             reconstruction_mid_brow: np.ndarray | None = None,
              user_labels: np.ndarray | None = None, layout: RegionLayout | None = None,
              n_geodesics: int = N_GEODESICS, n_iso: int = N_ISO,
              crop_radius: float | None = None, smoothing_mm: float | None = None
              ) -> Evaluation:
     """Compare `reconstruction` with `original` (both mm, in the same frame).
 
+    *_nose_tip / *_mid_brow: manual landmarks (vertex index or xyz mm) of either face.
     user_labels: optional (V,) region index per vertex of the ORIGINAL input mesh (-1 for
     none), e.g. from Blender's CFR_* vertex groups; network vertices whose nearest vertex
     has no label fall back to the automatic layout.
@@ -149,13 +152,14 @@ def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None 
     frame = Frame.blender_front() if frame is None else frame
     t0 = time.perf_counter()
     a = analyse_face(original, frame=frame, nose_tip=original_nose_tip,
-                     n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius,
-                     smoothing_mm=smoothing_mm)
+                     mid_brow=original_mid_brow, n_geodesics=n_geodesics, n_iso=n_iso,
+                     crop_radius=crop_radius, smoothing_mm=smoothing_mm)
     h = a.mesh.mean_edge_length
     smooth = SMOOTHING * h if smoothing_mm is None else smoothing_mm
     b = analyse_face(reconstruction, frame=frame, nose_tip=reconstruction_nose_tip,
-                     n_geodesics=n_geodesics, n_iso=n_iso, crop_radius=crop_radius,
-                     curvature_radius_mm=RADIUS * h, smoothing_mm=smooth)
+                     mid_brow=reconstruction_mid_brow, n_geodesics=n_geodesics, n_iso=n_iso,
+                     crop_radius=crop_radius, curvature_radius_mm=RADIUS * h,
+                     smoothing_mm=smooth)
     t_faces = time.perf_counter() - t0
 
     t0 = time.perf_counter()
