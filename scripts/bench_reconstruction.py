@@ -111,9 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     data = TrainingData.from_cohort(cohort)
 
     t0 = time.perf_counter()
-    model = train(data, seed=a.seed)
+    model = train(data, seed=a.seed, jobs=2)
     t_train = time.perf_counter() - t0
-    print(f"training one HF-GGR model on all {n} subjects: {t_train:.1f} s "
+    print(f"training one HF-GGR model on all {n} subjects (2 worker processes for the "
+          f"grids): {t_train:.1f} s "
           f"({model.meta['parameters']['pls_components']} PLS components, skull "
           f"{model.skull_pca.n_modes} / face {model.face_pca.n_modes} PCA modes)", flush=True)
 

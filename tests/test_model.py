@@ -176,3 +176,16 @@ def test_raw_skull_in_another_pose_and_without_mandible(cohort, split, model):
     err_direct = np.linalg.norm(direct.vertices - data.faces[i], axis=1).mean()
     assert err < err_direct + 1.5, (err, err_direct)
     assert out.sd_mm.shape == (data.faces.shape[1],)
+
+
+def test_training_grids_in_worker_processes_are_identical(split):
+    from cfr_addon.engine.model import GridSpec, training_grids
+
+    data = split[1]
+    sub = TrainingData(data.skulls[:4], data.faces[:4], data.skull_faces, data.face_faces,
+                       data.ids[:4], data.nose_tip)
+    spec = GridSpec(12, 5, sub.nose_tip, np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
+    g1, s1 = training_grids(sub, spec)
+    g2, s2 = training_grids(sub, spec, jobs=2)
+    assert np.array_equal(g1, g2) and s1.step == s2.step
+    assert np.array_equal(s1.targets, s2.targets)

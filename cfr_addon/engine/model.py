@@ -502,7 +502,14 @@ def face_paths(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec
     return mesh, paths, float(fld.values[spec.targets].min())
 
 
-def training_grids(data: TrainingData, spec: GridSpec) -> tuple[np.ndarray, GridSpec]:
+def _paths_only(args: tuple[np.ndarray, np.ndarray, GridSpec]) -> tuple[list, float]:
+    """face_paths without the mesh, for worker processes (module level: picklable)."""
+    _, paths, d_min = face_paths(*args)
+    return paths, d_min
+
+
+def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1
+                   ) -> tuple[np.ndarray, GridSpec]:
     """(S, N * 3) grid coordinates of every training face, and the spec with the model's
     fixed targets (angle division on the mean face) and step (the median d_min over the
     training faces / n_steps; on a face with a shorter path the outer points stop at the
@@ -513,7 +520,10 @@ def training_grids(data: TrainingData, spec: GridSpec) -> tuple[np.ndarray, Grid
     different faces, and only 20 % of the grid's variance was predictable from the skull
     (skull-to-grid cross-validated error 21.8 of 27 mm^2); with fixed targets and step
     51 % (9.8 of 19.2 mm^2). The median rather than the least d_min covers more of the face
-    (oracle fit from the true grid: 2.9 mm with the least, 2.5 mm at 1.3 x)."""
+    (oracle fit from the true grid: 2.9 mm with the least, 2.5 mm at 1.3 x).
+
+    jobs > 1 traces the faces in that many worker processes (headless training; faces are
+    independent, so 2 cores take half the time)."""
     nv = data.faces.shape[1]
     mean = TriMesh(data.faces.mean(axis=0).reshape(nv, 3), data.face_faces)
     if spec.targets is None:
@@ -523,23 +533,32 @@ def training_grids(data: TrainingData, spec: GridSpec) -> tuple[np.ndarray, Grid
             raise MeshError("The template face has no boundary; the face must be open.")
         tg = angle_division_targets(mean, origin, spec.frame, spec.n_paths, loop)
         spec = replace(spec, targets=tg)
-    traced = [face_paths(f, data.face_faces, spec) for f in data.faces]  # one per subject
+    work = [(f, data.face_faces, spec) for f in data.faces]
+    if jobs > 1 and len(work) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=int(jobs)) as pool:
+            traced = list(pool.map(_paths_only, work, chunksize=4))
+    else:
+        traced = [_paths_only(w) for w in work]  # one per subject
     if spec.step is None:
-        spec = replace(spec, step=float(np.median([t[2] for t in traced])) / spec.n_steps)
+        spec = replace(spec, step=float(np.median([t[1] for t in traced])) / spec.n_steps)
     radii = spec.step * np.arange(1, spec.n_steps + 1)
-    grids = np.stack([sample_paths(m, p, radii)[0].ravel() for m, p, _ in traced])
+    grids = np.stack([sample_paths(TriMesh(f, data.face_faces), paths, radii)[0].ravel()
+                      for f, (paths, _) in zip(data.faces, traced, strict=True)])
     return grids, spec
 
 
 def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
           skull_explained: float = 0.99, face_explained: float = 0.98,
           max_pls_components: int = 15, folds: int = 5, seed: int = 0,
-          cv_iterations: int = 10, uncertainty: bool = True,
+          cv_iterations: int = 6, uncertainty: bool = True, jobs: int = 1,
           grids: tuple[np.ndarray, GridSpec] | None = None, frame: Frame | None = None
           ) -> HFGGRModel:
     """Train the HF-GGR model on a cohort in correspondence (see the module docstring).
     uncertainty=False skips the cross-validated reconstructions behind `cv_sd_mm` (zeros
-    then), e.g. inside leave-one-out validation where only the errors are wanted.
+    then), e.g. inside leave-one-out validation where only the errors are wanted. jobs:
+    worker processes for the training grids (see `training_grids`).
     grids: precomputed (grids (S, N * 3), spec) from `training_grids` for these subjects,
     e.g. computed once for all leave-one-out folds."""
     t0 = time.perf_counter()
@@ -549,7 +568,7 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     frame = Frame.blender_front() if frame is None else frame
     spec = GridSpec(n_paths, n_steps, data.nose_tip, frame.forward, frame.up)
     if grids is None:
-        y, spec = training_grids(data, spec)
+        y, spec = training_grids(data, spec, jobs=jobs)
     else:
         y, spec = grids
     t_grid = time.perf_counter() - t0
@@ -562,10 +581,12 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     data = replace(data, skulls=skulls, faces=faces)
     xs = data.skulls.reshape(s, -1)
     xf = data.faces.reshape(s, -1)
+    t_align = time.perf_counter() - t0 - t_grid
     skull_pca = PCA.fit(xs, skull_explained)
     face_pca = PCA.fit(xf, face_explained)
     scores = skull_pca.scores(xs)
     n_comp, cv_err = choose_pls_components(scores, y, max_pls_components, folds, seed)
+    t_fit = time.perf_counter() - t0 - t_grid - t_align
     pls = fit_pls(scores, y, n_comp)
     skull_res = float(((xs - skull_pca.reconstruct(scores)) ** 2).mean())
 
@@ -603,7 +624,9 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         # out-of-sample: how far a new skull lies from the PCA span, per coordinate (mm^2)
         "skull_residual_var": max(skull_oos_sq / max(skull_oos_n, 1), skull_res, 1e-6),
         "skull_modes": skull_pca.n_modes, "face_modes": face_pca.n_modes,
-        "seconds": {"grids": t_grid, "total": time.perf_counter() - t0},
+        "seconds": {"grids": t_grid, "align": t_align, "fit": t_fit,
+                    "cross_validation": time.perf_counter() - t0 - t_grid - t_align - t_fit,
+                    "total": time.perf_counter() - t0},
     }
     return HFGGRModel(data.skull_faces, data.face_faces, skull_pca, face_pca, pls, spec,
                       grid_sq / max(n_grid, 1), cv_sd,

@@ -582,7 +582,7 @@ class PathTracer:
 
 
 def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
-                     iterations: int = 40, tol: float = 1e-7) -> list[GeodesicPath]:
+                     iterations: int = 25, tol: float = 1e-6) -> list[GeodesicPath]:
     """Pull each path taut inside the strip of faces it crosses.
 
     A descended path crosses a sequence of edges; the shortest polyline through the same
