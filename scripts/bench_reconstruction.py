@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
 
     subjects = np.linspace(0, n - 1, folds).round().astype(int)
     results = leave_one_out(data, subjects=subjects, regions=np.asarray(cohort.regions),
-                            region_names=tuple(REGION_NAMES), seed=a.seed,
+                            region_names=tuple(REGION_NAMES), seed=a.seed, jobs=2,
                             progress=lambda s: print("  " + s, flush=True))
     summary = summarise(results)
     nv = data.faces.shape[1]

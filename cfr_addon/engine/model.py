@@ -81,7 +81,15 @@ class PCA:
     def fit(x: np.ndarray, explained: float = 0.98, max_modes: int | None = None) -> PCA:
         """PCA of rows x (S, D): the fewest modes explaining `explained` of the variance."""
         mean = x.mean(axis=0)
-        _, s, vt = np.linalg.svd(x - mean, full_matrices=False)
+        xc = x - mean
+        # few subjects, many coordinates: eigen-decompose the (S, S) Gram matrix instead of
+        # an SVD of (S, D) (same modes, ~30x faster for 120 x 66k)
+        gram = xc @ xc.T
+        ev, u = np.linalg.eigh(gram)
+        ev, u = ev[::-1], u[:, ::-1]
+        pos = ev > 1e-12 * max(ev[0], 1e-300) if ev.size else ev > 0
+        s = np.sqrt(np.clip(ev[pos], 0.0, None))
+        vt = (u[:, pos] / s).T @ xc
         var = s**2 / max(len(x) - 1, 1)
         keep = var > 1e-12 * max(var.max(initial=0.0), 1e-300)
         ratio = np.cumsum(var[keep]) / max(var[keep].sum(), 1e-300)

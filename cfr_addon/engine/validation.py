@@ -94,11 +94,11 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
                   methods: tuple[str, ...] = METHODS, regions: np.ndarray | None = None,
                   region_names: tuple[str, ...] = (), n_paths: int = 40, n_steps: int = 15,
                   skull_explained: float = 0.99, face_explained: float = 0.98,
-                  max_components: int = 15, seed: int = 0,
+                  max_components: int = 15, seed: int = 0, jobs: int = 1,
                   progress: Callable[[str], None] | None = None) -> list[CaseResult]:
     """Leave each of `subjects` (default all) out in turn, train every method on the rest,
     reconstruct it and score it. regions: (Vf,) region index per face vertex (-1 none) with
-    names, for the per-region errors.
+    names, for the per-region errors. jobs: worker processes for the geodesic grids.
 
     The geodesic grids of all faces are computed once, with one sampling pattern (boundary
     targets and step) taken from the whole cohort's mean face: the held-out face takes part
@@ -112,7 +112,7 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
     spec0 = GridSpec(n_paths, n_steps, data.nose_tip, np.array([0.0, -1.0, 0.0]),
                      np.array([0.0, 0.0, 1.0]))
     t0 = time.perf_counter()
-    grids, spec = training_grids(data, spec0)
+    grids, spec = training_grids(data, spec0, jobs=jobs)
     t_grids = time.perf_counter() - t0
     out: list[CaseResult] = []
     for count, i in enumerate(subjects):  # one fold per held-out subject
