@@ -174,8 +174,8 @@ def plan_cases(cases: Sequence[Case], out_dir: str | Path, prints: dict[str, str
             todo.append(c)
             continue
         if not resume:
-            refused.append((c, f"results exist in {Path(out_dir) / c.id}; pass --resume to "
-                               "skip finished cases or --overwrite to redo them"))
+            refused.append((c, f"it has results in {out_dir}; pass --resume to skip "
+                               "finished cases or --overwrite to redo them"))
             continue
         rec = read_record(rec_p)
         if rec is None or rec.get("status") != OK:
