@@ -1,0 +1,263 @@
+"""Batch bookkeeping (engine/batch.py) and report writing (engine/report.py): shards cover
+the cases once, records survive partial writes, the resume plan never redoes finished work
+nor overwrites without being told, progress lines count and estimate right, the PNG writer
+makes files other readers decode to the same pixels, charts put values where they belong,
+the CSV has one row per case."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from cfr_addon.engine import batch
+from cfr_addon.engine import report as R
+
+
+# ========================================================================= batch
+def test_ids_are_file_safe_and_unique():
+    assert batch.safe_id("subject 01/left.ply") == "subject_01_left.ply"
+    assert batch.safe_id("  ") == "case"
+    assert batch.unique_ids(["a", "a", "b", "a b", "a_b"]) == ["a", "a_2", "b", "a_b", "a_b_2"]
+
+
+@pytest.mark.parametrize("n", [1, 3, 7])
+def test_shards_cover_every_case_once(n):
+    cases = list(range(20))
+    parts = [batch.shard(cases, k, n) for k in range(n)]
+    assert sorted(c for p in parts for c in p) == cases
+    assert max(map(len, parts)) - min(map(len, parts)) <= 1
+
+
+@pytest.mark.parametrize("text", ["3/3", "-1/2", "a/b", "1", "0/0"])
+def test_bad_shard_is_refused(text):
+    with pytest.raises(ValueError, match="shard"):
+        batch.parse_shard(text)
+
+
+def test_shard_parses():
+    assert batch.parse_shard(" 2 / 5 ") == (2, 5)
+
+
+def test_fingerprint_follows_inputs_and_parameters(tmp_path):
+    f = tmp_path / "a.ply"
+    f.write_bytes(b"one")
+    case = batch.Case("a", {"skull": str(f)})
+    d1 = batch.describe_inputs(case)
+    assert d1["skull"]["bytes"] == 3
+    import hashlib
+
+    assert d1["skull"]["sha256"] == hashlib.sha256(b"one").hexdigest()
+    p1 = batch.fingerprint(d1, {"units": "mm"})
+    assert p1 == batch.fingerprint(batch.describe_inputs(case), {"units": "mm"})
+    assert p1 != batch.fingerprint(d1, {"units": "cm"})
+    f.write_bytes(b"two")
+    assert p1 != batch.fingerprint(batch.describe_inputs(case), {"units": "mm"})
+    missing = batch.describe_inputs(batch.Case("b", {"skull": str(tmp_path / "no.ply")}))
+    assert missing["skull"]["exists"] is False
+
+
+def test_records_are_atomic_and_damaged_ones_ignored(tmp_path):
+    batch.write_json_atomic(batch.record_path(tmp_path, "a"), {"id": "a", "status": "ok"})
+    (tmp_path / "cases" / "b.json").write_text('{"id": "b", "sta')  # a killed writer
+    assert [p.name for p in (tmp_path / "cases").iterdir()] == sorted(["a.json", "b.json"])
+    assert batch.read_record(tmp_path / "cases" / "b.json") is None
+    recs = batch.read_records([tmp_path])
+    assert [r["id"] for r in recs] == ["a"] and recs[0]["_dir"] == str(tmp_path)
+    with pytest.raises(ValueError):  # NaN is not JSON: refused before anything is written
+        batch.write_json_atomic(tmp_path / "x.json", {"v": math.nan})
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_newest_record_wins_across_folders(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    batch.write_json_atomic(batch.record_path(a, "s1"), {"id": "s1", "status": "failed",
+                                                          "finished": 1.0})
+    batch.write_json_atomic(batch.record_path(b, "s1"), {"id": "s1", "status": "ok",
+                                                          "finished": 2.0})
+    batch.write_json_atomic(batch.record_path(b, "s2"), {"id": "s2", "status": "ok",
+                                                          "finished": 0.5})
+    recs = batch.read_records([a, b])
+    assert [(r["id"], r["status"], r["_dir"]) for r in recs] == [
+        ("s1", "ok", str(b)), ("s2", "ok", str(b))]
+
+
+def _plan(tmp_path, records: dict, prints: dict, **kw):
+    for cid, (status, fp) in records.items():
+        batch.write_json_atomic(batch.record_path(tmp_path, cid),
+                                {"id": cid, "status": status, "fingerprint": fp})
+    cases = [batch.Case(c, {}) for c in ("new", "done", "failed", "changed")]
+    return batch.plan_cases(cases, tmp_path, prints, **kw)
+
+
+def test_resume_plan(tmp_path):
+    prints = {"new": "n", "done": "d", "failed": "f", "changed": "c2"}
+    recs = {"done": ("ok", "d"), "failed": ("failed", "f"), "changed": ("ok", "c1")}
+    p = _plan(tmp_path, recs, prints, resume=True, overwrite=False)
+    assert [c.id for c in p.todo] == ["new", "failed"]
+    assert [c.id for c in p.skip] == ["done"]
+    assert [(c.id, "changed" in why) for c, why in p.refused] == [("changed", True)]
+
+
+def test_nothing_is_overwritten_without_a_flag(tmp_path):
+    prints = {"new": "n", "done": "d", "failed": "f", "changed": "c2"}
+    recs = {"done": ("ok", "d"), "failed": ("failed", "f"), "changed": ("ok", "c1")}
+    p = _plan(tmp_path, recs, prints, resume=False, overwrite=False)
+    assert [c.id for c in p.todo] == ["new"] and not p.skip
+    assert sorted(c.id for c, _ in p.refused) == ["changed", "done", "failed"]
+    assert all("--overwrite" in why for _, why in p.refused)
+    (tmp_path / "new").mkdir()  # an output folder without a record counts as a result
+    p = batch.plan_cases([batch.Case("new", {})], tmp_path, prints, resume=False,
+                         overwrite=False)
+    assert [c.id for c, _ in p.refused] == ["new"]
+
+
+def test_overwrite_redoes_everything(tmp_path):
+    prints = {"new": "n", "done": "d", "failed": "f", "changed": "c2"}
+    recs = {"done": ("ok", "d"), "failed": ("failed", "f"), "changed": ("ok", "c1")}
+    p = _plan(tmp_path, recs, prints, resume=True, overwrite=True)
+    assert [c.id for c in p.todo] == ["new", "done", "failed", "changed"]
+
+
+def test_durations_and_eta():
+    assert batch.format_duration(7.4) == "0:07"
+    assert batch.format_duration(723) == "12:03"
+    assert batch.format_duration(3723) == "1:02:03"
+    assert batch.eta_seconds(10.0, 0, 5) is None
+    assert batch.eta_seconds(10.0, 2, 5) == pytest.approx(15.0)
+
+
+def test_progress_lines():
+    t = iter([0.0, 4.0, 10.0, 30.0])
+    out = io.StringIO()
+    p = batch.Progress(3, stream=out, clock=lambda: next(t))
+    p.line("S1", "ok", 4.0)
+    p.line("S2", "failed", 6.0, "- bad file")
+    p.line("S3", "ok", 20.0)
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "[1/3] S1: ok (4.0 s) | elapsed 0:04 | ETA 0:08"
+    assert lines[1] == "[2/3] S2: failed (6.0 s) - bad file | elapsed 0:10 | ETA 0:05"
+    assert lines[2] == "[3/3] S3: ok (20.0 s) | elapsed 0:30"  # no ETA at the end
+
+
+def test_worker_commands_replace_jobs_by_shards():
+    argv = ["reconstruct", "a.ply", "--jobs", "3", "--model", "m.npz", "--jobs=2", "-o", "x"]
+    cmds = batch.worker_commands(["py", "cfr.py"], argv, 2)
+    assert cmds == [["py", "cfr.py", "reconstruct", "a.ply", "--model", "m.npz", "-o", "x",
+                     "--shard", f"{k}/2", "--worker"] for k in range(2)]
+    assert batch.without_option(["--resume", "x"], "--resume", takes_value=False) == ["x"]
+
+
+def test_worker_env_shares_threads(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    env = batch.worker_env(64, {"OPENBLAS_NUM_THREADS": "3"})
+    assert env["OMP_NUM_THREADS"] == "1" and env["OPENBLAS_NUM_THREADS"] == "3"
+
+
+def test_run_workers_returns_each_exit_code():
+    cmds = [[sys.executable, "-c", f"import sys; sys.exit({c})"] for c in (0, 3, 1)]
+    assert batch.run_workers(cmds) == [0, 3, 1]
+
+
+# ======================================================================== report
+def test_png_decodes_with_an_independent_reader(tmp_path):
+    rng = np.random.default_rng(0)
+    px = rng.integers(0, 256, size=(13, 17, 3), dtype=np.uint8)
+    p = tmp_path / "x.png"
+    p.write_bytes(R.png_bytes(px))
+    with Image.open(p) as im:
+        assert im.mode == "RGB" and im.size == (17, 13)
+        np.testing.assert_array_equal(np.asarray(im), px)
+    np.testing.assert_array_equal(R.read_png(p), px)
+
+
+def test_text_mask():
+    m = R.text_mask("1a?", scale=2)
+    assert m.shape == (14, 36)
+    one = R.text_mask("1")
+    # the '1' glyph: a vertical stroke in the middle column, a foot of three pixels
+    assert one[:, 2].all() and one[6, 1:4].all() and not one[:, 5].any()
+    np.testing.assert_array_equal(R.text_mask("~"), R.text_mask("?"))  # unknown -> '?'
+    np.testing.assert_array_equal(R.text_mask("abc"), R.text_mask("ABC"))
+
+
+@pytest.mark.parametrize(("lo", "hi"), [(0, 1), (0, 3.7), (-5, 5), (0.12, 0.93), (2, 1700)])
+def test_nice_ticks(lo, hi):
+    t = R.nice_ticks(lo, hi)
+    step = np.diff(t)
+    assert t[0] <= lo and t[-1] >= hi
+    np.testing.assert_allclose(step, step[0])
+    mant = step[0] / 10 ** math.floor(math.log10(step[0]))
+    assert any(math.isclose(mant, m) for m in (1, 2, 2.5, 5))
+    assert 3 <= len(t) <= 12
+
+
+def test_bar_heights_follow_the_values(tmp_path):
+    # two bars on a 0..1 axis: the full one reaches the top tick, the half one half-way
+    path = R.chart(tmp_path / "c.png", "T", ["a", "b"],
+                   [R.Series("s", [1.0, 0.5], (10, 200, 30))], y_range=(0.0, 1.0),
+                   width=400, height=300)
+    img = R.read_png(path)
+    mask = np.all(img == (10, 200, 30), axis=2)
+    cols = np.flatnonzero(mask.any(axis=0))
+    left = cols[cols < 200 + 43]  # bar a in the left half of the plot area
+    right = cols[cols > 200 + 43]
+    h_a = mask[:, left].any(axis=1).sum()
+    h_b = mask[:, right].any(axis=1).sum()
+    assert h_b == pytest.approx(h_a / 2, abs=2)
+    # the plot area is height - top(46) - bottom(86) pixels tall: the full bar spans it
+    assert h_a == pytest.approx(300 - 46 - 86, abs=2)
+
+
+def test_missing_values_draw_no_bar(tmp_path):
+    path = R.chart(tmp_path / "c.png", "T", ["a", "b"],
+                   [R.Series("s", [None, float("nan")], (10, 200, 30))])
+    assert not np.all(R.read_png(path) == (10, 200, 30), axis=2).any()
+
+
+def test_colorbar_runs_through_the_map(tmp_path):
+    from cfr_addon.engine.colormaps import DEVIATION
+
+    img = R.read_png(R.colorbar(tmp_path / "l.png", DEVIATION, -5, 5, "dev"))
+    bar = img[40, 20:-20].astype(float) / 255
+    want = DEVIATION.srgb(np.linspace(0, 1, bar.shape[0]))
+    np.testing.assert_allclose(bar, want, atol=1 / 255 + 1e-9)
+
+
+def test_csv_one_row_per_case(tmp_path):
+    rows = [{"id": "a", "x": 1.23456789, "y": None}, {"id": "b", "z": float("nan"), "x": 2},
+            {"id": "c"}]
+    path = R.write_csv(tmp_path / "cases.csv", rows)
+    with open(path, newline="") as fh:
+        back = list(csv.DictReader(fh))
+    assert [r["id"] for r in back] == ["a", "b", "c"]
+    assert list(back[0]) == ["id", "x", "y", "z"]
+    assert back[0]["x"] == "1.23457" and back[0]["y"] == "" and back[1]["z"] == ""
+
+
+def test_json_has_no_nan_and_no_numpy(tmp_path):
+    obj = {"a": np.float32(1.5), "b": np.array([1, 2]), "c": (np.nan, np.inf), "d": {1: 2}}
+    R.write_json(tmp_path / "r.json", obj)
+    assert json.loads((tmp_path / "r.json").read_text()) == {
+        "a": 1.5, "b": [1, 2], "c": [None, None], "d": {"1": 2}}
+
+
+def test_stats():
+    s = R.stats([1.0, None, 3.0, float("nan"), 2.0])
+    assert s == {"n": 3, "mean": 2.0, "sd": 1.0, "median": 2.0, "min": 1.0, "max": 3.0}
+    assert R.stats([None])["mean"] is None
+
+
+def test_html_escapes_and_links(tmp_path):
+    rows = [{"id": "<a>", "status": "failed", "_rec": "cases/x.json"}]
+    table = R.html_table(rows, links={"id": "_rec"})
+    assert "&lt;a&gt;" in table and 'href="cases/x.json"' in table and "class=\"bad\"" in table
+    p = R.write_html(tmp_path / "r.html", "T & U", [("S", table)], warning="SYNTHETIC")
+    text = p.read_text()
+    assert "<title>T &amp; U</title>" in text and "SYNTHETIC" in text
