@@ -189,3 +189,10 @@ def test_training_grids_in_worker_processes_are_identical(split):
     g2, s2 = training_grids(sub, spec, jobs=2)
     assert np.array_equal(g1, g2) and s1.step == s2.step
     assert np.array_equal(s1.targets, s2.targets)
+
+
+def test_pca_with_all_variance_keeps_every_mode():
+    x = np.random.default_rng(3).normal(size=(10, 50))
+    pca = PCA.fit(x, 1.0)
+    assert pca.n_modes == 9  # rank of 10 centred rows
+    assert np.allclose(pca.reconstruct(pca.scores(x)), x)

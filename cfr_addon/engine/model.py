@@ -94,6 +94,7 @@ class PCA:
         keep = var > 1e-12 * max(var.max(initial=0.0), 1e-300)
         ratio = np.cumsum(var[keep]) / max(var[keep].sum(), 1e-300)
         k = int(np.searchsorted(ratio, explained) + 1) if keep.any() else 0
+        k = min(k, int(keep.sum()))  # explained = 1.0: every mode there is
         if max_modes is not None:
             k = min(k, max_modes)
         comps = vt[:k]
