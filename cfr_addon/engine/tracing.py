@@ -112,6 +112,18 @@ def _ragged_gather(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np
     return start[owner] + offset, owner
 
 
+def _to_opposite_edge(corner: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """(K, 3) barycentric coordinates where a straight move from each face's `corner` (K,)
+    with barycentric rates (K, 3) (rate at the corner < 0) meets the opposite edge."""
+    r = np.arange(corner.size)
+    step = 1.0 / -rates[r, corner]
+    b = np.zeros((corner.size, 3))
+    b[r, corner] = 1.0
+    b = np.clip(b + step[:, None] * rates, 0.0, None)
+    b[r, corner] = 0.0
+    return b / b.sum(axis=1, keepdims=True)
+
+
 def _best_per_owner(owner: np.ndarray, score: np.ndarray, n: int) -> np.ndarray:
     """(n,) index into owner/score of the highest score per owner, -1 where none."""
     out = np.full(n, -1, dtype=np.int64)
@@ -305,16 +317,10 @@ class PathTracer:
         i = np.flatnonzero(use_face)
         if i.size:
             sel = best_f[i]
-            f, c, d = fids[sel], corner[sel], db[sel]
-            s = 1.0 / -d[np.arange(i.size), c]
-            b = np.zeros((i.size, 3))
-            b[np.arange(i.size), c] = 1.0
-            b = np.clip(b + s[:, None] * d, 0.0, None)
-            b[np.arange(i.size), c] = 0.0
-            b /= b.sum(axis=1, keepdims=True)
+            f, c = fids[sel], corner[sel]
             seg[i] = f
-            nf, nb_, nv = self._cross_edge(f, b, c)
-            out_face[i], out_bary[i], out_vert[i] = nf, nb_, nv
+            out_face[i], out_bary[i], out_vert[i] = self._cross_edge(
+                f, _to_opposite_edge(c, db[sel]), c)
         j = np.flatnonzero(use_edge)
         if j.size:
             u = nb[best_e[j]]
@@ -357,15 +363,10 @@ class PathTracer:
         i = i[inside[best_f[i]]]
         if i.size:
             sl = best_f[i]
-            ff, cc, dd = f[sl], c[sl], db[sl]
-            s = 1.0 / -dd[np.arange(i.size), cc]
-            b = np.zeros((i.size, 3))
-            b[np.arange(i.size), cc] = 1.0
-            b = np.clip(b + s[:, None] * dd, 0.0, None)
-            b[np.arange(i.size), cc] = 0.0
-            b /= b.sum(axis=1, keepdims=True)
+            ff, cc = f[sl], c[sl]
             seg[i] = ff
-            out_face[i], out_bary[i], out_vert[i] = self._cross_edge(ff, b, cc)
+            out_face[i], out_bary[i], out_vert[i] = self._cross_edge(
+                ff, _to_opposite_edge(cc, db[sl]), cc)
             moved[i] = True
         rest = np.flatnonzero(~moved)
         if rest.size:  # direction leaves the surface: follow the boundary edge nearest to it
