@@ -774,9 +774,9 @@ def per_case(fn):
 
 
 def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], params: dict,
-              work, argv: list[str], run_extra: dict | None = None) -> tuple[int, dict | None]:
+              work, argv: list[str], run_extra: dict | None = None) -> tuple[int, dict]:
     """Plan, run (here, in --jobs workers, or one --shard) and report a batch; returns the
-    exit code and the report (None for a shard or worker)."""
+    exit code and the report (for a shard or worker: its case records)."""
     out = Path(args.out)
     if not cases:
         raise ValueError("there are no cases to run.")
@@ -841,7 +841,11 @@ def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], p
         if args.shard and not args.worker:
             print(f"task {args.shard} done; when every task has finished run: "
                   f"cfr.py merge {out}")
-        return (1 if bad else 0), None
+            for i in bad:
+                print(f"error: {i}: {recs.get(i, {}).get('reason', 'no result')}",
+                      file=sys.stderr)
+        return (1 if bad else 0), {"command": command, "shard": args.shard,
+                                   "cases": [recs[c.id] for c in mine if c.id in recs]}
     rep = build_report([out], out)
     return exit_code(rep), rep
 
@@ -1015,7 +1019,7 @@ def legends(plots: Path, run: dict) -> list[tuple[Path, str]]:
     p = run.get("parameters", {})
     dev = float(p.get("deviation_range_mm", 5.0))
     floor = float(p.get("similarity_floor", 0.5))
-    unc = float(p.get("uncertainty_range_mm", 4.0))
+    unc = float(p.get("uncertainty_range_mm", 8.0))
     return [
         (R.colorbar(plots / "legend_shape_index.png", SHAPE_INDEX, 0.0, 1.0,
                     "CFR Shape Index", "0 cap (dome)", "1 cup (hollow)"), "shape index"),
@@ -1081,7 +1085,7 @@ def build_report(dirs: list[Path], dest: Path) -> dict:
         return _rel(Path(c["_dir"]) / p, dest) if p and c.get("_dir") else None
 
     rep = {
-        "title": f"CFR {command} report",
+        "title": run.get("title") or f"CFR {command} report",
         "command": command, "generated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "synthetic": synthetic, "folders": [str(d) for d in dirs],
         "n_cases": len(cases), "n_ok": len(ok), "n_failed": len(failed), "failed": failed,
@@ -1095,17 +1099,23 @@ def build_report(dirs: list[Path], dest: Path) -> dict:
 
 
 def write_report_html(dest: Path, rep: dict, cases: list[dict], rows: list[dict],
-                      made: list, legend_files: list, out_link) -> Path:
+                      made: list, legend_files, out_link) -> Path:
+    """The HTML page; legend_files() draws the colour scales (only when there are
+    renders)."""
     run = rep["run"]
-    facts = [{"item": "command", "value": " ".join(["cfr.py", *run.get("argv", [])])},
-             {"item": "cases", "value": f"{rep['n_ok']} ok, {rep['n_failed']} not ok, "
-                                        f"{rep['n_cases']} in all"},
-             {"item": "mesh I/O", "value": run.get("software", {}).get("mesh_io")},
-             {"item": "units", "value": run.get("parameters", {}).get("units", "mm")},
-             {"item": "software", "value": ", ".join(
-                 f"{k} {v}" for k, v in run.get("software", {}).items()
-                 if k in ("cfr_engine", "extension", "blender", "python", "numpy", "scipy",
-                          "scikit-learn", "git_commit") and v)}]
+    facts = [{"item": "command", "value": " ".join(["cfr.py", *run.get("argv", [])])}]
+    if run.get("invoked_as"):
+        facts.insert(0, {"item": "run as", "value": " ".join(["cfr.py", *run["invoked_as"]])})
+    sw = run.get("software", {})
+    facts += [
+        {"item": "cases", "value": f"{rep['n_ok']} ok, {rep['n_failed']} not ok, "
+                                   f"{rep['n_cases']} in all"},
+        {"item": "mesh I/O", "value": sw.get("mesh_io")},
+        {"item": "units", "value": run.get("parameters", {}).get("units", "mm")},
+        {"item": "software", "value": ", ".join(
+            f"{k} {v}" for k, v in sw.items() if v and k in (
+                "cfr_engine", "extension", "blender", "python", "numpy", "scipy",
+                "scikit-learn", "git_commit"))}]
     for m in run.get("models", []):
         facts.append({"item": "model", "value": f"{m.get('path')} (sha256 "
                       f"{str(m.get('sha256'))[:12]}..., {m.get('n_subjects')} training "
@@ -1241,7 +1251,7 @@ FACE_KEYS = ("units", "geodesics", "iso", "deviation_range_mm", "similarity_floo
              "render_size")
 
 
-def cmd_reconstruct(args) -> tuple[int, dict | None]:
+def cmd_reconstruct(args) -> tuple[int, dict]:
     if not args.skulls and not args.cases:
         raise ValueError("give skull files (or folders), or --cases cases.csv.")
     if bpy is None and args.format == "stl":
@@ -1252,10 +1262,12 @@ def cmd_reconstruct(args) -> tuple[int, dict | None]:
     models = sorted({c.inputs["model"] for c in cases})
     return run_batch(args, "reconstruct", cases, params, per_case(reconstruct_case),
                      args.argv, {"models": [model_info(m) for m in models],
-                                 "synthetic": getattr(args, "synthetic", False)})
+                                 "synthetic": getattr(args, "synthetic", False),
+                                 "title": getattr(args, "title", None),
+                                 "invoked_as": getattr(args, "invoked_as", None)})
 
 
-def cmd_evaluate(args) -> tuple[int, dict | None]:
+def cmd_evaluate(args) -> tuple[int, dict]:
     cases = evaluate_cases(args)
     params = _params(args, FACE_KEYS + ("crop_radius", "smoothing_mm"))
     extra = {"ratings": str(Path(args.ratings).resolve()) if args.ratings else None}
@@ -1395,7 +1407,7 @@ def crossval_work(todo: list[batch.Case], emit, ctx: Context) -> None:
         run(todo[start:start + size])
 
 
-def cmd_crossval(args) -> tuple[int, dict | None]:
+def cmd_crossval(args) -> tuple[int, dict]:
     bad = sorted(set(args.methods.split(",")) - set(METHODS))
     if bad:
         raise ValueError(f"--methods: unknown {', '.join(bad)}; choose from "
@@ -1415,7 +1427,7 @@ def cmd_merge(args) -> tuple[int, dict]:
     return exit_code(rep), rep
 
 
-def cmd_demo(args) -> tuple[int, dict | None]:
+def cmd_demo(args) -> tuple[int, dict]:
     out = Path(args.out)
     held = args.held_out
     if args.subjects - held < 8:
@@ -1431,36 +1443,40 @@ def cmd_demo(args) -> tuple[int, dict | None]:
           f"subjects, {held} held out; outputs in {out}", flush=True)
     want = {"seed": args.seed, "resolution": float(args.resolution)}
     t0 = time.perf_counter()
-    side = cohort_dir / "cohort.json"
-    reuse = False
-    if args.resume and side.is_file():
-        info = json.loads(side.read_text()).get("info", {})
-        rows = _read_csv_rows(cohort_dir / "cohort.csv", ("id",))
-        reuse = (len(rows) == args.subjects and info.get("seed") == want["seed"]
-                 and info.get("resolution") == want["resolution"])
-    if not reuse:
+    if (cohort_dir / "cohort.csv").is_file() and not args.overwrite:  # --resume
+        side = cohort_dir / "cohort.json"
+        info = json.loads(side.read_text()).get("info", {}) if side.is_file() else {}
+        ids = [r["id"] for r in _read_csv_rows(cohort_dir / "cohort.csv", ("id",))]
+        if (len(ids), info.get("seed"), info.get("resolution")) != (
+                args.subjects, want["seed"], want["resolution"]):
+            raise Refused(f"{cohort_dir} holds a demo cohort made with other settings "
+                          f"({len(ids)} subjects, seed {info.get('seed')}, resolution "
+                          f"{info.get('resolution')}); pass --overwrite to replace it or "
+                          "choose another --out.")
+        print(f"cohort reused from {cohort_dir} (--resume)", flush=True)
+    else:
         cohort = demo_cohort(args.subjects, seed=args.seed, resolution=args.resolution)
         write_cohort(cohort, cohort_dir)
         ids = list(cohort.ids)
         print(f"cohort written to {cohort_dir} ({time.perf_counter() - t0:.1f} s)", flush=True)
-    else:
-        ids = [r["id"] for r in _read_csv_rows(cohort_dir / "cohort.csv", ("id",))]
-        print(f"cohort reused from {cohort_dir} (--resume)", flush=True)
     times["cohort"] = time.perf_counter() - t0
     test_ids = ids[-held:]
     t0 = time.perf_counter()
-    reuse_model = False
-    if args.resume and model_path.is_file():
+    if model_path.is_file() and not args.overwrite:  # --resume
         info = model_info(model_path)
-        reuse_model = (info.get("training_ids") == ids[:-held] and info.get("cohort", {}).get(
-            "sha256") == cohort_checksum(cohort_dir)["sha256"])
-    if not reuse_model:
+        if (info.get("training_ids") != ids[:-held] or info.get("cohort", {}).get("sha256")
+                != cohort_checksum(cohort_dir)["sha256"]
+                or info.get("parameters", {}).get("n_paths") != args.paths
+                or info.get("parameters", {}).get("n_steps") != args.steps
+                or info.get("parameters", {}).get("seed") != args.seed):
+            raise Refused(f"{model_path} was trained on other subjects or settings; pass "
+                          "--overwrite to retrain it or choose another --out.")
+        print(f"model reused from {model_path} (--resume)", flush=True)
+    else:
         targs = argparse.Namespace(output=str(model_path), overwrite=True, cohort=str(cohort_dir),
                                    units="mm", exclude=",".join(test_ids), paths=args.paths,
                                    steps=args.steps, seed=args.seed)
         cmd_train(targs)
-    else:
-        print(f"model reused from {model_path} (--resume)", flush=True)
     times["train"] = time.perf_counter() - t0
     cases_csv = out / "demo_cases.csv"
     with open(cases_csv, "w", newline="") as fh:
@@ -1479,6 +1495,8 @@ def cmd_demo(args) -> tuple[int, dict | None]:
     rec_argv += [] if args.render else ["--no-render"]
     rargs = parser().parse_args(rec_argv)
     rargs.argv, rargs.synthetic = rec_argv, True
+    rargs.title = "CFR demo report (SYNTHETIC cohort)"
+    rargs.invoked_as = ["demo", *args.argv[1:]] if args.argv[:1] == ["demo"] else None
     t0 = time.perf_counter()
     code, rep = cmd_reconstruct(rargs)
     times["reconstruct_evaluate"] = time.perf_counter() - t0
@@ -1570,7 +1588,7 @@ def parser() -> argparse.ArgumentParser:
             sp.add_argument("-o", "--out", default=out, help="output folder")
         sp.add_argument("--json", metavar="PATH", help="write the full result as JSON here")
         sp.add_argument("--verbose", action="store_true",
-                        help="let Blender's own messages through")
+                        help="let Blender's own messages through%(default).0s")
 
     def batch_opts(sp):
         sp.add_argument("--jobs", type=int, default=1, metavar="N",
@@ -1591,7 +1609,7 @@ def parser() -> argparse.ArgumentParser:
         sp.add_argument("--similarity-floor", type=float, default=0.5,
                         help="similarity colours span floor..1")
         sp.add_argument("--no-render", dest="render", action="store_false",
-                        help="no PNG renders")
+                        help="no PNG renders%(default).0s")
         sp.add_argument("--render-size", type=int, default=360,
                         help="render height in pixels")
 
@@ -1642,7 +1660,8 @@ def parser() -> argparse.ArgumentParser:
                        "mesh (input units), a .blend (skull, reconstruction with every CFR "
                        "layer, the true face if given), renders and a record; then the "
                        "report.")
-    r.add_argument("skulls", nargs="*", metavar="SKULL")
+    r.add_argument("skulls", nargs="*", metavar="SKULL",
+                   help="skull mesh files, or folders of them")
     r.add_argument("--model", help="model file (.npz) from `train`")
     r.add_argument("--cases", metavar="CSV", help="cases file: columns skull and optional id, "
                    "face (the true face: the case is evaluated too) and model; paths relative "
@@ -1653,7 +1672,7 @@ def parser() -> argparse.ArgumentParser:
                    help="auto: skip registration for skulls in the model's template topology")
     r.add_argument("--max-unmatched", type=float, default=0.5,
                    help="share of the template skull allowed without bone")
-    r.add_argument("--uncertainty-range-mm", type=float, default=4.0,
+    r.add_argument("--uncertainty-range-mm", type=float, default=8.0,
                    help="uncertainty colours span 0..range")
     units(r)
     common(r, "out/reconstruct")
@@ -1677,7 +1696,7 @@ def parser() -> argparse.ArgumentParser:
                    help="crop faces to this geodesic radius (mm) around the nose tip")
     e.add_argument("--smoothing-mm", type=float, default=None,
                    help="curvature smoothing (default: relative to the mesh)")
-    e.add_argument("--uncertainty-range-mm", type=float, default=4.0, help=argparse.SUPPRESS)
+    e.add_argument("--uncertainty-range-mm", type=float, default=8.0, help=argparse.SUPPRESS)
     units(e)
     common(e, "out/evaluate")
     batch_opts(e)
@@ -1766,7 +1785,7 @@ def main(argv: list[str]) -> int:
     except USER_ERRORS as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
         return 1
-    if result is not None and args.command in ("reconstruct", "evaluate", "crossval", "demo"):
+    if result is not None and "summary" in result and args.command != "merge":
         print_summary(result, Path(args.out))
     if args.json and result is not None:
         R.write_json(args.json, result)
