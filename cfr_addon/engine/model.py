@@ -561,7 +561,7 @@ def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1
 def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
           skull_explained: float = 0.99, face_explained: float = 0.98,
           max_pls_components: int = 15, folds: int = 5, seed: int = 0,
-          cv_iterations: int = 6, uncertainty: bool = True, jobs: int = 1,
+          cv_subjects: int = 48, uncertainty: bool = True, jobs: int = 1,
           grids: tuple[np.ndarray, GridSpec] | None = None, frame: Frame | None = None
           ) -> HFGGRModel:
     """Train the HF-GGR model on a cohort in correspondence (see the module docstring).
@@ -599,9 +599,10 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     pls = fit_pls(scores, y, n_comp)
     skull_res = float(((xs - skull_pca.reconstruct(scores)) ** 2).mean())
 
-    # cross-validated spread of the whole pipeline: each held-out subject reconstructed by
-    # its fold's model (fit capped at cv_iterations), the per-vertex RMS error is the model's
-    # uncertainty
+    # cross-validated spread of the whole pipeline: held-out subjects (up to cv_subjects,
+    # spread over the cohort) reconstructed by their fold's model with the same fit as at
+    # prediction time; the per-vertex RMS error is the model's uncertainty
+    cv_pick = set(np.linspace(0, s - 1, min(cv_subjects, s)).round().astype(int).tolist())
     nv = data.faces.shape[1]
     sq = np.zeros(nv)
     grid_sq, n_grid = 0.0, 0
@@ -620,10 +621,12 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         fold = HFGGRModel(data.skull_faces, data.face_faces, sp_, fp_, pl, spec,
                           float(cv_err[n_comp - 1]), np.zeros(nv),
                           _mean_grid(fp_, data.face_faces, spec), {})
-        for t in test_idx if uncertainty else ():  # held-out subjects: full fit, capped
-            face = fold.reconstruct(data.skulls[t], max_iterations=cv_iterations).vertices
+        for t in test_idx if uncertainty else ():  # held-out subjects, the full fit
+            if t not in cv_pick:
+                continue
+            face = fold.reconstruct(data.skulls[t]).vertices
             sq += ((face - data.faces[t]) ** 2).sum(axis=1)
-    cv_sd = np.sqrt(sq / s)
+    cv_sd = np.sqrt(sq / max(len(cv_pick), 1))
     meta = {
         "training_ids": list(data.ids), "n_subjects": s,
         "parameters": {"n_paths": n_paths, "n_steps": n_steps,
