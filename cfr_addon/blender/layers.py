@@ -13,7 +13,6 @@ import numpy as np
 
 from ..engine import colormaps
 from ..engine.regions import REGIONS
-from ..engine.report import UNCERTAINTY
 from ..engine.tracing import iso_lines
 from . import convert, faces
 
@@ -59,7 +58,8 @@ def write_uncertainty(me: bpy.types.Mesh, sd_mm: np.ndarray, range_mm: float) ->
     """cfr_uncertainty_mm (V,) (predictive SD of each vertex) and 'CFR Uncertainty'
     coloured from 0 (pale) to range_mm (deep purple)."""
     convert.set_float_attribute(me, ATTR_UNCERTAINTY, sd_mm)
-    convert.set_color_attribute(me, COLOR_UNCERTAINTY, UNCERTAINTY.rgba(sd_mm, 0.0, range_mm),
+    convert.set_color_attribute(me, COLOR_UNCERTAINTY,
+                                colormaps.UNCERTAINTY.rgba(sd_mm, 0.0, range_mm),
                                 make_active=False)
 
 

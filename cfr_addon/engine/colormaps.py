@@ -7,6 +7,8 @@
   (Ottosson 2020) so that lightness falls symmetrically from the middle: red = the
   reconstruction lies OUTSIDE the original (positive signed distance), blue = inside.
 - `SIMILARITY`: sequential dark red (poor) - orange - pale yellow (good), also in Oklab.
+- `UNCERTAINTY`: sequential pale (confident) - lilac - deep purple (uncertain), in Oklab, for
+  a reconstruction's predictive SD (mm); unlike the other maps so it is not read as a score.
 - `region_rgba`: the evaluation paper's region colours (regions.REGION_COLORS).
 
 Maps take values and a stated range and return (N, 4) RGBA. Blender colour attributes
@@ -142,6 +144,12 @@ SIMILARITY = Colormap("red-yellow", oklab_ramp(np.array([
     [0.85, 0.30, 0.10],   # orange-red
     [1.00, 0.75, 0.20],   # amber
     [1.00, 0.98, 0.75],   # good: pale yellow
+])), NO_VALUE)
+UNCERTAINTY = Colormap("white-purple", oklab_ramp(np.array([
+    [0.97, 0.96, 0.93],   # 0 mm: pale, confident
+    [0.80, 0.72, 0.88],
+    [0.55, 0.38, 0.72],
+    [0.30, 0.10, 0.45],   # the range or more: deep purple, uncertain
 ])), NO_VALUE)
 
 

@@ -24,16 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .colormaps import Colormap, oklab_ramp
-
-#: Uncertainty (predictive SD) colours: pale (confident) -> deep purple (uncertain); a
-#: sequential Oklab ramp unlike the other CFR maps. (Belongs in colormaps.py.)
-UNCERTAINTY = Colormap("white-purple", oklab_ramp(np.array([
-    [0.97, 0.96, 0.93],
-    [0.80, 0.72, 0.88],
-    [0.55, 0.38, 0.72],
-    [0.30, 0.10, 0.45],
-])), (0.45, 0.45, 0.45))
+#: The uncertainty colour map lives in colormaps; re-exported here for existing callers.
+from .colormaps import UNCERTAINTY, Colormap  # noqa: F401
 
 
 # ======================================================================= JSON / CSV
