@@ -1,6 +1,7 @@
 """Everything that imports bpy. register()/unregister() collect the classes of the modules.
 
-Modules: properties (scene.cfr, object.cfr), operators (cfr.*), panels (sidebar tab "CFR"),
+Modules: properties (scene.cfr, object.cfr), operators (cfr.*; Reconstruct and Train
+in operators_reconstruct), panels (sidebar tab "CFR"),
 legend (colour swatches), faces (reading a face object, its landmarks and child objects),
 runner (status bar and modal stepping), convert (mesh <-> TriMesh, attributes, colour
 layers, vertex groups) and transfer (pure numpy: results back onto the object's vertices).
@@ -12,9 +13,10 @@ CLASSES: list[type] = []
 
 
 def _classes() -> list[type]:
-    from . import operators, panels, properties
+    from . import operators, operators_reconstruct, panels, properties
 
-    return [*properties.CLASSES, *operators.CLASSES, *panels.CLASSES]
+    return [*properties.CLASSES, *operators.CLASSES, *operators_reconstruct.CLASSES,
+            *panels.CLASSES]
 
 
 def register() -> None:

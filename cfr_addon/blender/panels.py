@@ -22,6 +22,17 @@ from .operators import (
     _eval_problem,
     _problem_setup,
 )
+from .operators_reconstruct import (
+    COLOR_UNCERTAINTY,
+    DEMO_LABEL,
+    demo_model_ready,
+    is_reconstruction,
+    latest_reconstruction,
+    model_file,
+    model_summary,
+    reconstruct_problem,
+    train_problem,
+)
 
 
 class _CFRPanel:
@@ -245,5 +256,113 @@ class CFR_PT_evaluate(_CFRPanel, bpy.types.Panel):
                           ("no_value", "no score (too few points) / no region")])
 
 
+def _model_lines(layout, context) -> None:
+    s = context.scene.cfr
+    if s.model_source == "DEMO":
+        col = layout.column(align=True)
+        col.label(text=DEMO_LABEL, icon="ERROR")
+        col.label(text="  made-up people: for trying the add-on, not casework")
+        col.label(text="  ready" if demo_model_ready() else
+                  "  first use trains it (about 20 s), then it is kept")
+        return
+    layout.prop(s, "model_path", text="")
+    if not s.model_path.strip():
+        return
+    info = model_summary(model_file(s.model_path))
+    if isinstance(info, str):
+        layout.label(text=f"Model: {info}", icon="ERROR")
+        return
+    syn = " (SYNTHETIC)" if info["synthetic"] else ""
+    layout.label(text=f"Model: {info['n_subjects']} subjects{syn}, "
+                      f"{info['face_modes']} face modes",
+                 icon="ERROR" if info["synthetic"] else "CHECKMARK")
+
+
+class CFR_PT_reconstruct(_CFRPanel, bpy.types.Panel):
+    bl_label = "6. Reconstruct"
+    bl_idname = "CFR_PT_reconstruct"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.cfr
+        obj = context.active_object
+        layout.prop(s, "model_source", text="Model")
+        _model_lines(layout, context)
+        col = layout.column(align=True)
+        col.prop(s, "n_modes")
+        col.prop(s, "mode_sd")
+        col.prop(s, "uncertainty_range_mm")
+        col.prop(s, "max_unmatched")
+        if obj is not None and obj.type == "MESH" and not is_reconstruction(obj):
+            layout.label(text=f"Skull: {obj.name} ({len(obj.data.vertices)} vertices)",
+                         icon="OBJECT_DATA")
+        layout.operator("cfr.reconstruct", icon="USER")
+        _reason(layout, reconstruct_problem(context))
+        col = layout.column(align=True)
+        col.label(text="A skull in the model's template topology is used as")
+        col.label(text="it is; any other is registered first (10-30 s).")
+        rec = latest_reconstruction(context, obj)
+        if rec is None:
+            return
+        box = layout.box()
+        box.label(text=f"{rec.name} (of {rec.get('cfr_reconstruction_of', '?')})")
+        col = box.column(align=True)
+        if "cfr_registration_mean_mm" not in rec:
+            col.label(text="Registration skipped: template topology", icon="CHECKMARK")
+        else:
+            ok = bool(rec.get("cfr_registration_ok"))
+            col.label(text=f"Registration {'ok' if ok else 'FAILED'}:",
+                      icon="CHECKMARK" if ok else "ERROR")
+            col.label(text=f"  residual mean {_fmt(rec['cfr_registration_mean_mm'], 2)} mm,"
+                           f" 95% {_fmt(rec['cfr_registration_p95_mm'], 2)} mm")
+            col.label(text=f"  template without bone: "
+                           f"{100 * rec['cfr_registration_unmatched_share']:.1f}%")
+        col.label(text=f"Fit: {rec.get('cfr_iterations', '?')} iterations, grid residual "
+                       f"{_fmt(rec.get('cfr_residual_mm'), 2)} mm, "
+                       f"{_fmt(rec.get('cfr_seconds'), 1)} s")
+        syn = " SYNTHETIC" if rec.get("cfr_model_synthetic") else ""
+        col.label(text=f"Model: {rec.get('cfr_model_subjects', '?')}{syn} subjects")
+        col.label(text=f"Uncertainty (SD): mean {_fmt(rec.get('cfr_uncertainty_mean_mm'), 1)}"
+                       f" mm, max {_fmt(rec.get('cfr_uncertainty_max_mm'), 1)} mm")
+        _show_button(layout, rec, COLOR_UNCERTAINTY)
+        rng = float(rec.get("cfr_uncertainty_range_mm", s.uncertainty_range_mm))
+        box = layout.box()
+        box.label(text=f"CFR Uncertainty (predictive SD, mm, 0 to {rng:g}):")
+        _swatch_row(box, [("unc_0", "0 mm: pale, confident"),
+                          ("unc_1", f"{rng / 4:g} mm"),
+                          ("unc_2", f"{rng / 2:g} mm: lilac"),
+                          ("unc_3", f"{3 * rng / 4:g} mm"),
+                          ("unc_4", f"{rng:g} mm or more: deep purple, uncertain")])
+        keys = rec.data.shape_keys
+        blocks = [kb for kb in keys.key_blocks if kb.name.startswith("CFR mode")] \
+            if keys is not None else []
+        if blocks:
+            box = layout.box()
+            box.label(text="Face modes (value 1 = +SD, -1 = -SD):")
+            col = box.column(align=True)
+            for kb in blocks:
+                col.prop(kb, "value", text=kb.name, slider=True)
+
+
+class CFR_PT_train(_CFRPanel, bpy.types.Panel):
+    bl_label = "7. Train"
+    bl_idname = "CFR_PT_train"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.cfr
+        col = layout.column()
+        col.prop(s, "cohort_folder")
+        col.prop(s, "train_output")
+        col.prop(s, "overwrite_model")
+        layout.operator("cfr.train_model", icon="EXPERIMENTAL")
+        _reason(layout, train_problem(context))
+        col = layout.column(align=True)
+        col.label(text="Skulls in one topology, faces in another")
+        col.label(text="(vertex i = the same point in every subject).")
+        col.label(text="About 0.5 s per subject; the new file becomes")
+        col.label(text="the Reconstruct model.")
+
+
 CLASSES = [CFR_PT_face_setup, CFR_PT_network, CFR_PT_shape_index, CFR_PT_regions,
-           CFR_PT_evaluate]
+           CFR_PT_evaluate, CFR_PT_reconstruct, CFR_PT_train]

@@ -16,6 +16,7 @@ from bpy.props import (
     FloatVectorProperty,
     IntProperty,
     PointerProperty,
+    StringProperty,
 )
 
 from ..engine.network import N_GEODESICS, N_ISO, N_PATHS, N_STEPS
@@ -85,6 +86,45 @@ class CFR_SceneSettings(bpy.types.PropertyGroup):
         name="Similarity Floor",
         description="The similarity colours span this score (dark red) to 1 (pale yellow)",
         default=0.5, min=0.0, max=0.95)
+    # Reconstruct
+    model_source: EnumProperty(
+        name="Model",
+        items=[("FILE", "Model File", "A model trained with Train (or scripts/cfr.py train): "
+                                      "one .npz file"),
+               ("DEMO", "Demo Model (SYNTHETIC)",
+                "Trained on first use from the built-in SYNTHETIC demo cohort (made-up "
+                "people) and kept for the session: for trying the add-on, not for casework")],
+        default="FILE")
+    model_path: StringProperty(
+        name="Model File", subtype="FILE_PATH",
+        description="The HF-GGR model (.npz) to predict the face with")
+    n_modes: IntProperty(
+        name="Shape Keys", default=5, min=0, max=30,
+        description="Shape keys for this many leading face modes of the model, each at "
+                    "+Key Strength SD (slider -1..1: -SD..+SD): plausible faces for the "
+                    "skull to adjust before sculpting")
+    mode_sd: FloatProperty(
+        name="Key Strength (SD)", default=2.0, min=0.1, max=5.0,
+        description="How many standard deviations of its mode a shape key at value 1 adds")
+    uncertainty_range_mm: FloatProperty(
+        name="Uncertainty Range (mm)", default=8.0, min=0.1, soft_max=30.0,
+        description="The uncertainty colours span 0 mm (pale) to this SD (deep purple); "
+                    "larger values get the end colour")
+    max_unmatched: FloatProperty(
+        name="Allowed Missing Bone", default=0.5, min=0.0, max=0.95, subtype="FACTOR",
+        description="Registration is refused when more of the model's skull template than "
+                    "this share finds no bone (a skull without mandible lacks about 0.2)")
+    # Train
+    cohort_folder: StringProperty(
+        name="Cohort Folder", subtype="DIR_PATH",
+        description="A folder with cohort.csv (id,skull,face) and the paired meshes, all in "
+                    "one skull topology and one face topology")
+    train_output: StringProperty(
+        name="Save Model As", subtype="FILE_PATH",
+        description="Where to write the trained model (.npz)")
+    overwrite_model: BoolProperty(
+        name="Overwrite", default=False,
+        description="Replace the model file if it exists (otherwise Train refuses)")
 
 
 class CFR_ObjectSettings(bpy.types.PropertyGroup):
