@@ -64,6 +64,9 @@ FORMAT_VERSION = 1
 SOFTWARE_VERSION = "0.1.0"
 
 
+_LOCAL_SEARCH: dict[str, LocalClosest] = {}
+
+
 class ModelError(ValueError):
     """A model file cannot be used. The message says what is wrong and what to do."""
 
@@ -323,12 +326,17 @@ class HFGGRModel:
                               iterations, residual, obs_share, time.perf_counter() - t0)
 
     def _local_closest(self) -> LocalClosest:
-        """Cached local closest-point search on the face template (topology only)."""
-        cache = self.__dict__.get("_near")
-        if cache is None:
-            cache = LocalClosest(self.face_faces, len(self.face_pca.mean) // 3)
-            object.__setattr__(self, "_near", cache)
-        return cache
+        """Local closest-point search on the face template, built once per topology (it
+        depends on the faces only: models of one template, e.g. leave-one-out folds, share
+        it; building it takes ~0.5 s at 33k faces)."""
+        key = _checksum(self.face_faces)
+        near = _LOCAL_SEARCH.get(key)
+        if near is None:
+            near = LocalClosest(self.face_faces, len(self.face_pca.mean) // 3)
+            if len(_LOCAL_SEARCH) > 4:
+                _LOCAL_SEARCH.clear()
+            _LOCAL_SEARCH[key] = near
+        return near
 
     def _fit_coefficients(self, b: sp.csr_matrix, mean: np.ndarray, comps: np.ndarray,
                           target: np.ndarray, want_map: bool = False
