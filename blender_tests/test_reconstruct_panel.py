@@ -277,6 +277,32 @@ def test_the_demo_model_is_trained_once_labelled_synthetic_and_cached(fresh_scen
     np.testing.assert_allclose(_positions(bpy.context.active_object), _positions(rec))
 
 
+def test_esc_while_the_demo_model_trains_writes_nothing_but_keeps_the_model(
+        fresh_scene, trained, tmp_path, monkeypatch):
+    """The operator's steps driven one tick at a time, as the modal handler does, and
+    closed (Esc) while the worker trains."""
+    import threading
+
+    monkeypatch.setattr(R, "DEMO_SUBJECTS", 5)
+    monkeypatch.setattr(R, "demo_cache_dir", lambda create=True: tmp_path)
+    monkeypatch.setattr(R, "_DEMO", {})
+    _skull(fresh_scene, trained)
+    fresh_scene.cfr.model_source = "DEMO"
+    names = set(bpy.data.objects.keys())
+    reports = []
+    op = type("Op", (), {"report": lambda self, level, text: reports.append(text)})()
+    steps = R.CFR_OT_reconstruct.steps(op, bpy.context)
+    assert next(steps) == "Reading the skull"
+    assert next(steps).startswith("Training the demo model on the SYNTHETIC demo cohort")
+    steps.close()  # Esc
+    assert set(bpy.data.objects.keys()) == names and reports == []
+    for th in threading.enumerate():
+        if th.name == "cfr-worker":
+            th.join(120.0)
+    assert R.demo_model_ready() and list(tmp_path.glob("demo_model_n5_*.npz"))
+    assert set(bpy.data.objects.keys()) == names
+
+
 # ------------------------------------------------------------------ undo, files
 def test_reconstruct_survives_undo_redo_and_a_saved_file(fresh_scene, trained, tmp_path):
     _skull(fresh_scene, trained)
