@@ -97,7 +97,7 @@ def test_a_non_manifold_mesh_fails_clearly_and_writes_nothing(fresh_scene, op):
 def test_a_closed_surface_with_nothing_to_crop_fails_clearly(fresh_scene):
     """A closed sphere is taken for a head and cropped around its 'nose tip'; when the crop
     radius keeps all of it there is no rim to measure from, and the user is told so."""
-    add_face(icosphere(3, 10.0), "Ball")
+    add_face(icosphere(3, 75.0), "Ball")  # head-sized, so the units check passes
     fresh_scene.cfr.crop_radius_mm = 1000.0
     before = _snapshot()
     with pytest.raises(RuntimeError, match="no boundary; use a smaller crop radius"):
@@ -106,6 +106,14 @@ def test_a_closed_surface_with_nothing_to_crop_fails_clearly(fresh_scene):
     fresh_scene.cfr.crop_radius_mm = 0.0  # automatic: a cap of the ball is kept
     assert bpy.ops.cfr.face_setup() == {"FINISHED"}
     assert bpy.data.objects["Ball"]["cfr_cropped"]
+
+
+def test_a_surface_too_small_for_millimetres_is_refused(fresh_scene):
+    add_face(icosphere(3, 10.0), "Pebble")  # 20 mm across: not a face in mm
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match="not a face in millimetres"):
+        bpy.ops.cfr.face_setup()
+    assert _snapshot() == before
 
 
 def test_manual_landmarks_must_exist(fresh_scene):

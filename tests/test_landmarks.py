@@ -115,3 +115,19 @@ def test_manual_sources():
         as_source(m, m.n_vertices)
     with pytest.raises(ValueError):
         as_source(m, np.array([np.nan, 0, 0]))
+
+
+def test_wrong_units_and_a_face_turned_away_are_refused():
+    from cfr_addon.engine.landmarks import prepare_face
+
+    face = face_surface(2.0)
+    with pytest.raises(MeshError, match="metres"):
+        prepare_face(face.with_vertices(face.vertices / 1000.0))
+    with pytest.raises(MeshError, match="centimetres"):
+        prepare_face(face.with_vertices(face.vertices / 10.0))
+    turned = face.with_vertices(face.vertices * [-1.0, -1.0, 1.0])  # 180 degrees about Z
+    with pytest.raises(MeshError, match="toward -Y"):
+        prepare_face(turned)
+    assert prepare_face(face).mesh.n_vertices > 0
+    assert prepare_face(turned, Frame(np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))).cropped \
+        is False

@@ -276,6 +276,35 @@ class FaceSetup:
     cropped: bool
 
 
+#: Plausible width (mm) of a face or head across, left to right.
+FACE_WIDTH_MM = (60.0, 400.0)
+
+
+def check_size(mesh: TriMesh, frame: Frame) -> None:
+    """Raise MeshError when the mesh is too small or too large to be a face or head in
+    millimetres, naming the likely unit."""
+    width = float(np.ptp(mesh.vertices @ frame.right))
+    lo, hi = FACE_WIDTH_MM
+    if lo <= width <= hi:
+        return
+    guess = next((name for name, f in (("metres", 1000.0), ("decimetres", 100.0),
+                                       ("centimetres", 10.0), ("inches", 25.4))
+                  if lo <= width * f <= hi), None)
+    unit = f"; it looks like {guess}" if guess and width < lo else ""
+    raise MeshError(f"The surface is {width:.3g} units wide, not a face in millimetres{unit}: "
+                    "give its units (--units, or the scene's unit scale in Blender).")
+
+
+def check_facing(mesh: TriMesh, nose_tip: SurfacePoints, frame: Frame) -> None:
+    """Raise MeshError when the surface at the automatic nose tip does not face forward:
+    the face is turned away from -Y (Blender's front view)."""
+    n = tangent_normal(mesh, nose_tip, 5.0 * mesh.mean_edge_length)
+    if n @ frame.forward < 0.3:
+        raise MeshError("The most forward point found does not face forward, so the face does "
+                        "not look toward -Y (Blender's front view): rotate the mesh, or set "
+                        "the frame or the nose tip by hand.")
+
+
 #: Default crop radius for whole heads, as a fraction of the head's lateral extent
 #: (about 100 mm from the nose tip on an adult head: ear to ear, brow to under the chin).
 CROP_FRACTION = 0.65
@@ -284,13 +313,15 @@ CROP_FRACTION = 0.65
 def prepare_face(mesh: TriMesh, frame: Frame | None = None,
                  nose_tip: int | np.ndarray | None = None,
                  mid_brow: np.ndarray | None = None,
-                 crop_radius: float | None = None) -> FaceSetup:
+                 crop_radius: float | None = None, check_pose: bool = True) -> FaceSetup:
     """Clean a face or head mesh and find its landmarks.
 
     Repairs (weld, drop degenerate faces, keep the piece holding the nose tip), crops a
     whole head (no boundary, or much of it facing backwards) to the face within
     `crop_radius` mm of the nose tip (default CROP_FRACTION of the lateral extent), and
     finds the nose tip and mid-brow unless given (vertex index of the input mesh or xyz).
+    check_pose: refuse meshes whose size says they are not in millimetres, or whose
+    automatic nose tip does not face forward (see `check_size`, `check_facing`).
     """
     frame = Frame.blender_front() if frame is None else frame
     if isinstance(nose_tip, (int, np.integer)):
@@ -304,10 +335,14 @@ def prepare_face(mesh: TriMesh, frame: Frame | None = None,
         keep = int(np.argmin(np.linalg.norm(mesh.vertices - tip_xyz, axis=1)))
     rep = clean_for_geodesics(mesh, keep_vertex=keep)
     m = rep.mesh
+    if check_pose:
+        check_size(m, frame)
     if tip_xyz is not None:
         tip = as_source(m, tip_xyz)
     else:
         tip = refine_nose_tip(m, frame, find_nose_tip(m, frame))
+        if check_pose:
+            check_facing(m, tip, frame)
 
     is_head = not m.boundary_loops or backward_area_fraction(m, frame) > 0.1
     if is_head:
