@@ -26,7 +26,7 @@ def _swatches() -> dict[str, tuple[float, float, float]]:
     out["no_value"] = colormaps.NO_VALUE
     out["si_no_value"] = colormaps.SHAPE_INDEX.nan_color
     for key, cmap in (("si", colormaps.SHAPE_INDEX), ("dev", colormaps.DEVIATION),
-                      ("sim", colormaps.SIMILARITY)):
+                      ("sim", colormaps.SIMILARITY), ("unc", colormaps.UNCERTAINTY)):
         rgb = cmap.srgb(np.array(STOPS))
         for k, c in enumerate(rgb):
             out[f"{key}_{k}"] = tuple(float(x) for x in c)
