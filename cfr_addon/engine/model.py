@@ -199,9 +199,12 @@ def _bary_matrix(pts, faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
 @dataclass(frozen=True)
 class Reconstruction:
     """A predicted face. vertices (Vf, 3) mm in the template face topology; sd_mm (Vf,) the
-    predictive standard deviation per vertex; grid_predicted / grid_fitted (N, 3) mm;
-    coefficients of the face PCA; iterations of the fit and the final grid residual (RMS,
-    mm); observed_share of skull vertices that carried evidence."""
+    predictive spread per vertex: the root-mean-square 3-D distance (mm) by which held-out
+    reconstructions missed that vertex in cross-validation (widened for partial skulls); a
+    typical error is smaller than it, as RMS weighs the worst subjects most;
+    grid_predicted / grid_fitted (N, 3) mm; coefficients of the face PCA; iterations of the
+    fit and the final grid residual (RMS, mm); observed_share of skull vertices that carried
+    evidence."""
 
     vertices: np.ndarray
     sd_mm: np.ndarray
