@@ -324,3 +324,28 @@ def test_a_transformed_face_keeps_its_vertices(fresh_scene):
     after = np.empty_like(before)
     obj.data.attributes["position"].data.foreach_get("vector", after)
     np.testing.assert_array_equal(before, after)
+
+
+def test_manual_nose_tip_from_a_lone_selected_vertex_without_click_history(fresh_scene):
+    obj = add_face(FACE)
+    k = int(np.argmin(np.linalg.norm(FACE.vertices - [-8.0, -20.0, 4.0], axis=1)))
+    bpy.ops.object.mode_set(mode="EDIT")
+    bm = bmesh.from_edit_mesh(obj.data)
+    bm.verts.ensure_lookup_table()
+    for v in bm.verts:  # test set-up: deselect everything but one vertex
+        v.select = False
+    bm.verts[k].select = True
+    bm.select_history.clear()
+    bmesh.update_edit_mesh(obj.data)
+    assert bpy.ops.cfr.landmark_from_vertex(which="nose_tip") == {"FINISHED"}
+    bpy.ops.object.mode_set(mode="OBJECT")
+    np.testing.assert_allclose(faces.landmark_mm(bpy.context, obj, faces.NOSE_TIP),
+                               FACE.vertices[k], atol=1e-3)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bm = bmesh.from_edit_mesh(obj.data)
+    for v in bm.verts:
+        v.select = True
+    bm.select_history.clear()
+    bmesh.update_edit_mesh(obj.data)
+    with pytest.raises(RuntimeError, match="Select one vertex"):
+        bpy.ops.cfr.landmark_from_vertex(which="nose_tip")

@@ -204,13 +204,19 @@ class CFR_OT_landmark_from_vertex(bpy.types.Operator):
         obj = context.active_object
         bm = bmesh.from_edit_mesh(obj.data)
         v = bm.select_history.active
-        if not isinstance(v, bmesh.types.BMVert):
-            sel = [x for x in bm.verts if x.select]
-            v = sel[0] if len(sel) == 1 else None
-        if v is None:
-            self.report({"ERROR"}, "Select one vertex (the last one clicked is used).")
-            return {"CANCELLED"}
-        xyz = faces.world_to_mm(context, obj.matrix_world @ v.co)
+        if isinstance(v, bmesh.types.BMVert):
+            co = v.co
+        else:  # no click history: exactly one selected vertex, found without a Python loop
+            obj.update_from_editmode()
+            me = obj.data
+            flags = np.zeros(len(me.vertices), dtype=bool)
+            me.vertices.foreach_get("select", flags)
+            sel = np.flatnonzero(flags)
+            if sel.size != 1:
+                self.report({"ERROR"}, "Select one vertex (the last one clicked is used).")
+                return {"CANCELLED"}
+            co = me.vertices[int(sel[0])].co
+        xyz = faces.world_to_mm(context, obj.matrix_world @ co)
         _set_manual(context, obj, self.which, xyz)
         return {"FINISHED"}
 
