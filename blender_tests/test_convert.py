@@ -1,8 +1,9 @@
 import bpy
 import numpy as np
 import pytest
+from helpers import make_active
 
-from cfr_addon.blender import convert
+from cfr_addon.blender import convert, faces
 from cfr_addon.engine.geodesic import HeatGeodesics
 from cfr_addon.engine.landmarks import Frame, as_source, find_mid_brow, find_nose_tip
 from cfr_addon.engine.network import geodesic_network
@@ -68,3 +69,36 @@ def test_register_unregister_leaves_nothing(fresh_scene):
     cfr_addon.unregister()
     assert all(not hasattr(bpy.types, c.__name__) for c in CLASSES)
     cfr_addon.register()
+
+
+def _mirrored_twin(face):
+    """An object scaled (-1, 1, 1) whose mesh is `face` mirrored in x with its winding
+    reversed: in the viewport it looks exactly like `face` at identity (same places, same
+    front side)."""
+    data = face.with_vertices(face.vertices * np.array([-1.0, 1.0, 1.0]))
+    data = type(face)(data.vertices, face.faces[:, ::-1].copy())
+    obj = convert.trimesh_to_object("mirrored", data)
+    obj.scale = (-1.0, 1.0, 1.0)
+    bpy.context.view_layer.update()
+    return obj
+
+
+def test_a_mirrored_object_keeps_its_outward_normals(fresh_scene):
+    face = face_surface(4.0)
+    plain = convert.object_to_trimesh(convert.trimesh_to_object("plain", face))
+    mirrored = convert.object_to_trimesh(_mirrored_twin(face))
+    assert np.allclose(mirrored.vertices, plain.vertices, atol=1e-3)
+    # the face looks toward -Y both ways (unreversed winding would point it to +Y)
+    assert np.allclose(mirrored.vertex_normals, plain.vertex_normals, atol=1e-5)
+    assert (plain.face_normals[:, 1] < 0).mean() > 0.9
+
+
+def test_face_setup_on_a_mirrored_face_finds_the_same_landmarks(fresh_scene):
+    face = face_surface(4.0)
+    found = []
+    for obj in (convert.trimesh_to_object("plain", face), _mirrored_twin(face)):
+        make_active(obj)
+        assert bpy.ops.cfr.face_setup() == {"FINISHED"}
+        found.append([faces.landmark_mm(bpy.context, obj, r)
+                      for r in (faces.NOSE_TIP, faces.MID_BROW)])
+    np.testing.assert_allclose(found[0], found[1], atol=1e-2)

@@ -39,6 +39,9 @@ def object_to_trimesh(obj: bpy.types.Object, scene: bpy.types.Scene | None = Non
 
 
 def _mesh_to_trimesh(me: bpy.types.Mesh, matrix_world, scale_mm: float) -> TriMesh:
+    """World-mm TriMesh of `me`. A mirroring matrix (negative determinant, e.g. scale
+    (-1, 1, 1)) turns the triangles inside out, so their winding is reversed to keep the
+    normals Blender shows; vertex order is unchanged, so per-vertex results map back."""
     n = len(me.vertices)
     co = np.empty(n * 3, dtype=np.float32)
     me.attributes["position"].data.foreach_get("vector", co)
@@ -47,7 +50,10 @@ def _mesh_to_trimesh(me: bpy.types.Mesh, matrix_world, scale_mm: float) -> TriMe
     me.loop_triangles.foreach_get("vertices", tri)
     m = np.array(matrix_world, dtype=np.float64)
     v = co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
-    return TriMesh(v * scale_mm, tri.reshape(-1, 3))
+    tri = tri.reshape(-1, 3)
+    if np.linalg.det(m[:3, :3]) < 0:
+        tri = tri[:, ::-1].copy()
+    return TriMesh(v * scale_mm, tri)
 
 
 def trimesh_to_object(name: str, mesh: TriMesh, scene: bpy.types.Scene | None = None,
