@@ -120,9 +120,29 @@ b,r2,slightly,,
     assert out["cases"]["a"]["agrees"] and not out["cases"]["b"]["agrees"]
     assert out["share_agreeing"] == 0.5
     assert out["most_similar_match"] == 1.0 and out["least_similar_match"] == 1.0
+    assert out["n_scored"] == 2 and out["region_ties"] == []
     p.write_text("case,rater,degree\na,r1,great\n")
     with pytest.raises(ValueError, match="line 2"):
         read_ratings(p)
+
+def test_ratings_agreement_leaves_out_missing_cases_and_ties(tmp_path):
+    p = tmp_path / "ratings.csv"
+    p.write_text("case,rater,degree,most_similar,least_similar\n"
+                 "a,r1,highly,nose,eyes\n"
+                 "a,r2,highly,eyes,mouth\n"  # raters split 1:1 on both regions
+                 "b,r1,highly,nose,eyes\n"
+                 "c,r1,lowly,,\n")  # c has no objective result
+    res = {"a": _case(0.8, [0.5, 0.3, 0.9, 0.6, 0.7, 0.8]),
+           "b": _case(0.8, [0.5, 0.3, 0.9, 0.9, 0.7, 0.8])}  # nose ties with mouth
+    out = ratings_agreement(ratings := read_ratings(p), res)
+    assert len(ratings) == 4
+    assert out["n_cases"] == 3 and out["n_scored"] == 2 and out["missing_cases"] == ["c"]
+    assert out["share_agreeing"] == 1.0  # a and b agree; c is not counted as disagreeing
+    assert out["cases"]["c"]["agrees"] is None
+    # a: raters tie on both; b: the objective most similar region ties, least is clear
+    assert set(out["region_ties"]) == {"a:most_similar", "a:least_similar", "b:most_similar"}
+    assert out["most_similar_match"] is None and out["least_similar_match"] == 1.0
+
 
 
 def test_deviation_leaves_out_what_the_original_does_not_cover():

@@ -280,16 +280,30 @@ def read_ratings(path: str | Path) -> list[Rating]:
     return out
 
 
+def _single_choice(names: list[str]) -> str | None:
+    """The one name chosen most often, or None when several share the most votes."""
+    uniq, counts = np.unique(names, return_counts=True)
+    best = np.flatnonzero(counts == counts.max())
+    return str(uniq[best[0]]) if best.size == 1 else None
+
+
 def ratings_agreement(ratings: list[Rating], results: dict[str, Similarity]) -> dict:
     """The paper's comparison with human judgement.
 
     Per case: the interval [mean of the raters' lower limits, mean of their upper limits]
     (as fractions), whether the objective global similarity falls inside it; the share of
-    cases that agree. For regions: how often the objective most / least similar region
-    (highest / lowest local similarity) is the one most raters named.
+    cases that agree, over the cases that have an objective similarity (cases without one
+    are listed in "missing_cases", not counted as disagreeing). For regions: how often the
+    objective most / least similar region (highest / lowest local similarity) is the one
+    most raters named; cases where raters' votes or the objective values tie are listed in
+    "region_ties" and left out of those shares rather than broken arbitrarily.
     """
     cases = sorted({r.case for r in ratings})
-    per_case, agree, most_hits, least_hits, most_n, least_n = {}, 0, 0, 0, 0, 0
+    per_case: dict[str, dict] = {}
+    agree, scored = 0, 0
+    hits = {"most": 0, "least": 0}
+    counted = {"most": 0, "least": 0}
+    ties: list[str] = []
     for case in cases:  # one iteration per case
         rs = [r for r in ratings if r.case == case]
         lo = float(np.mean([DEGREES[r.degree][0] for r in rs])) / 100.0
@@ -297,34 +311,37 @@ def ratings_agreement(ratings: list[Rating], results: dict[str, Similarity]) -> 
         res = results.get(case)
         g = None if res is None else res.global_
         inside = g is not None and lo <= g <= hi
-        agree += bool(inside)
-        entry = {"interval": [lo, hi], "objective": g, "agrees": inside, "raters": len(rs)}
-        if res is not None:
-            local = {k: v for k, v in res.local.items() if v is not None}
-            if local:
-                obj_most = max(local, key=local.get)
-                obj_least = min(local, key=local.get)
-                for key, obj, counter in (("most_similar", obj_most, "most"),
-                                          ("least_similar", obj_least, "least")):
-                    votes = [getattr(r, key) for r in rs if getattr(r, key)]
-                    if not votes:
-                        continue
-                    names, counts = np.unique(votes, return_counts=True)
-                    choice = str(names[np.argmax(counts)])
-                    entry[f"{counter}_raters"] = choice
-                    entry[f"{counter}_objective"] = obj
-                    if counter == "most":
-                        most_n += 1
-                        most_hits += choice == obj
-                    else:
-                        least_n += 1
-                        least_hits += choice == obj
+        if g is not None:
+            scored += 1
+            agree += bool(inside)
+        entry = {"interval": [lo, hi], "objective": g, "agrees": inside if g is not None
+                 else None, "raters": len(rs)}
+        local = {} if res is None else {k: v for k, v in res.local.items() if v is not None}
+        for key, counter, pick in (("most_similar", "most", max), ("least_similar", "least",
+                                                                   min)):
+            votes = [getattr(r, key) for r in rs if getattr(r, key)]
+            if not votes or not local:
+                continue
+            best = pick(local.values())
+            tied_objective = sum(v == best for v in local.values()) > 1
+            choice = _single_choice(votes)
+            if choice is None or tied_objective:
+                ties.append(f"{case}:{key}")
+                continue
+            obj = next(k for k, v in local.items() if v == best)
+            entry[f"{counter}_raters"] = choice
+            entry[f"{counter}_objective"] = obj
+            counted[counter] += 1
+            hits[counter] += choice == obj
         per_case[case] = entry
     return {
         "cases": per_case,
         "n_cases": len(cases),
-        "share_agreeing": agree / len(cases) if cases else None,
-        "most_similar_match": most_hits / most_n if most_n else None,
-        "least_similar_match": least_hits / least_n if least_n else None,
-        "missing_cases": [c for c in cases if c not in results],
+        "n_scored": scored,
+        "share_agreeing": agree / scored if scored else None,
+        "most_similar_match": hits["most"] / counted["most"] if counted["most"] else None,
+        "least_similar_match": hits["least"] / counted["least"] if counted["least"] else None,
+        "missing_cases": [c for c in cases if results.get(c) is None
+                          or results[c].global_ is None],
+        "region_ties": ties,
     }
