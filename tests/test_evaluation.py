@@ -26,7 +26,7 @@ def test_identical_faces_score_one_everywhere(face):
     assert sum(e.similarity.counts.values()) == e.labels.size == 36 * 20
     assert np.abs(e.deviation.signed_mm).max() < 1e-9
     assert e.deviation.overall.share_within["1.0"] == 1.0
-    assert np.abs(e.si_difference).max() < 1e-9
+    assert np.nanmax(np.abs(e.si_difference)) < 1e-9 and not np.isnan(e.si_difference).any()
     s = e.summary()
     assert s["labels_from"] == "automatic" and set(s["similarity"]["local"]) == set(REGIONS)
 
@@ -91,3 +91,29 @@ def test_manual_landmarks_are_used(face):
     assert np.allclose(manual.original.setup.mid_brow, mb)
     assert not np.allclose(manual.original.network.xyz, auto.original.network.xyz)
     assert manual.similarity.global_ == pytest.approx(1.0, abs=1e-12)
+
+
+def test_two_demo_people_score_lower_than_one_person_and_a_slightly_deformed_copy():
+    """Different people (demo cohort subjects), not one face with bumps added."""
+    from cfr_addon.engine.cohort import demo_cohort
+    from cfr_addon.engine.mesh import TriMesh
+
+    c = demo_cohort(3, seed=1, resolution=3.0)
+    faces = [TriMesh(c.faces[i], c.face_faces) for i in range(3)]
+    slight = bumps(faces[0], [(20, 10, 15, 0.8), (-25, -30, 12, -0.6)])
+    same = evaluate(faces[0], slight).similarity.global_
+    others = [evaluate(faces[0], faces[i]).similarity.global_ for i in (1, 2)]
+    print("demo people: same person, deformed", same, "other people", others)
+    assert same > max(others) + 0.1, (same, others)
+
+
+def test_shape_index_difference_is_left_out_where_the_original_does_not_cover(face):
+    wider = face.with_vertices(face.vertices * [1.15, 1.0, 1.15])  # reaches past the rim
+    e = evaluate(face, wider)
+    uncovered = np.isnan(e.deviation.signed_mm)
+    assert uncovered.any()
+    assert np.array_equal(np.isnan(e.si_difference), uncovered)
+    s = e.summary()["shape_index_difference"]
+    assert np.isfinite(s["mean_abs"]) and 0 < s["mean_abs"] < 0.5
+    assert set(s["by_region"]) == set(REGIONS)
+    assert any(v is not None and v["mean_abs"] > 0 for v in s["by_region"].values())

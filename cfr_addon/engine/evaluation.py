@@ -26,6 +26,7 @@ from .mesh import TriMesh
 from .network import N_GEODESICS, N_ISO, GeodesicNetwork, geodesic_network
 from .proximity import closest_points
 from .regions import (
+    REGIONS,
     UNLABELLED,
     RegionLayout,
     network_regions,
@@ -33,6 +34,7 @@ from .regions import (
     vertex_regions,
 )
 from .similarity import (
+    MIN_VERTICES,
     Deviation,
     Similarity,
     beyond_rim,
@@ -98,7 +100,8 @@ def analyse_face(mesh: TriMesh, *, frame: Frame | None = None,
 class Evaluation:
     """The comparison. labels (m, n) one region per network vertex; vertex_labels (V,) on
     the reconstruction's analysed mesh; deviation of its vertices from the original (mm);
-    si_difference (V,) reconstruction minus original shape index at the closest point."""
+    si_difference (V,) reconstruction minus original shape index at the closest point (NaN
+    where the original does not cover the vertex, as in the deviation)."""
 
     original: FaceAnalysis
     reconstruction: FaceAnalysis
@@ -120,15 +123,31 @@ class Evaluation:
                              "covered_share": dev.covered_share,
                              "by_region": {k: (None if v is None else v.to_dict())
                                            for k, v in dev.by_region.items()}},
-            "shape_index_difference": {
-                "mean": float(np.mean(self.si_difference)),
-                "mean_abs": float(np.mean(np.abs(self.si_difference)))},
+            "shape_index_difference": self._si_difference_summary(),
             "network": {"shape": list(self.labels.shape),
                         "d_min_mm": [self.original.network.d_min,
                                      self.reconstruction.network.d_min],
                         "scale_mm": [self.original.scale_mm, self.reconstruction.scale_mm]},
             "seconds": self.seconds,
         }
+
+    def _si_difference_summary(self) -> dict:
+        """Area-weighted mean and mean |difference| of the shape index over the covered
+        vertices, overall and per region (None for regions without covered vertices)."""
+        diff = self.si_difference
+        area = self.reconstruction.mesh.vertex_areas
+        ok = np.isfinite(diff)
+
+        def stats(sel: np.ndarray) -> dict | None:
+            if not sel.any() or not area[sel].sum() > 0:
+                return None
+            return {"mean": float(np.average(diff[sel], weights=area[sel])),
+                    "mean_abs": float(np.average(np.abs(diff[sel]), weights=area[sel]))}
+
+        out = stats(ok) or {"mean": None, "mean_abs": None}
+        out["by_region"] = {name: stats(ok & (self.vertex_labels == k))
+                            for k, name in enumerate(REGIONS)}
+        return out
 
 
 def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None = None,
@@ -138,28 +157,35 @@ def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None 
              reconstruction_mid_brow: np.ndarray | None = None,
              user_labels: np.ndarray | None = None, layout: RegionLayout | None = None,
              n_geodesics: int = N_GEODESICS, n_iso: int = N_ISO,
-             crop_radius: float | None = None, smoothing_mm: float | None = None
-             ) -> Evaluation:
+             crop_radius: float | None = None, smoothing_mm: float | None = None,
+             curvature_radius_mm: float | None = None,
+             ring_weights: tuple[float, ...] = RING_WEIGHTS,
+             min_vertices: int = MIN_VERTICES) -> Evaluation:
     """Compare `reconstruction` with `original` (both mm, in the same frame).
 
     *_nose_tip / *_mid_brow: manual landmarks (vertex index or xyz mm) of either face.
     user_labels: optional (V,) region index per vertex of the ORIGINAL input mesh (-1 for
     none), e.g. from Blender's CFR_* vertex groups; network vertices whose nearest vertex
     has no label fall back to the automatic layout.
-    smoothing_mm: curvature-tensor smoothing for both faces (default: curvature.SMOOTHING
-    mean edge lengths of the original); raise it for scans with coarse stair-steps.
+    smoothing_mm / curvature_radius_mm: curvature-tensor smoothing and fit radius for both
+    faces (default: curvature.SMOOTHING / .RADIUS mean edge lengths of the original); raise
+    the smoothing for scans with coarse stair-steps. ring_weights: the feature's weights of
+    the nearest vertex, its 1-ring, 2-ring... (paper: 100, 10, 1). min_vertices: fewest
+    network vertices a region needs for a local similarity.
     """
     frame = Frame.blender_front() if frame is None else frame
     t0 = time.perf_counter()
     a = analyse_face(original, frame=frame, nose_tip=original_nose_tip,
                      mid_brow=original_mid_brow, n_geodesics=n_geodesics, n_iso=n_iso,
-                     crop_radius=crop_radius, smoothing_mm=smoothing_mm)
+                     crop_radius=crop_radius, curvature_radius_mm=curvature_radius_mm,
+                     smoothing_mm=smoothing_mm, ring_weights=ring_weights)
     h = a.mesh.mean_edge_length
     smooth = SMOOTHING * h if smoothing_mm is None else smoothing_mm
+    radius = RADIUS * h if curvature_radius_mm is None else curvature_radius_mm
     b = analyse_face(reconstruction, frame=frame, nose_tip=reconstruction_nose_tip,
                      mid_brow=reconstruction_mid_brow, n_geodesics=n_geodesics, n_iso=n_iso,
-                     crop_radius=crop_radius, curvature_radius_mm=RADIUS * h,
-                     smoothing_mm=smooth)
+                     crop_radius=crop_radius, curvature_radius_mm=radius,
+                     smoothing_mm=smooth, ring_weights=ring_weights)
     t_faces = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -174,7 +200,7 @@ def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None 
         on_mesh = ul[a.setup.vertex_map]
         labels = transfer_labels(on_mesh, a.network.vertex, auto)
         source = "user" if (on_mesh[a.network.vertex] != UNLABELLED).all() else "user+automatic"
-    sim = compare_features(a.features, b.features, labels)
+    sim = compare_features(a.features, b.features, labels, min_vertices=min_vertices)
     t_sim = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -186,6 +212,7 @@ def evaluate(original: TriMesh, reconstruction: TriMesh, *, frame: Frame | None 
     recon_vl = orig_vl[pts.nearest_vertex(a.mesh)]
     dev = deviation_from(d, b.mesh.vertex_areas, recon_vl)
     si_diff = b.curvature.shape_index - pts.interpolate(a.mesh, a.curvature.shape_index)
+    si_diff[np.isnan(d)] = np.nan
     t_dev = time.perf_counter() - t0
     seconds = {"faces": t_faces, "similarity": t_sim, "deviation": t_dev,
                "original": a.seconds, "reconstruction": b.seconds}
