@@ -111,7 +111,7 @@ def test_a_closed_surface_with_nothing_to_crop_fails_clearly(fresh_scene):
 def test_a_surface_too_small_for_millimetres_is_refused(fresh_scene):
     add_face(icosphere(3, 10.0), "Pebble")  # 20 mm across: not a face in mm
     before = _snapshot()
-    with pytest.raises(RuntimeError, match="not a face in millimetres"):
+    with pytest.raises(RuntimeError, match="mm wide at the units given, not a face"):
         bpy.ops.cfr.face_setup()
     assert _snapshot() == before
 
@@ -209,3 +209,21 @@ def test_reading_groups_leaves_no_temporary_data(fresh_scene):
     convert.get_vertex_groups(obj, ["CFR_nose", "CFR_missing"])
     assert (len(bpy.data.objects), len(bpy.data.node_groups), obj.data.users) == (
         n_obj, n_ng, users)
+
+
+def test_an_unexpected_engine_error_is_one_sentence_and_writes_nothing(fresh_scene,
+                                                                       monkeypatch, capsys):
+    from cfr_addon.blender import operators
+
+    def broken(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    add_face(FACE)
+    monkeypatch.setattr(operators, "principal_curvatures", broken)
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match=r"^Error: Fitting curvature failed unexpectedly "
+                       r"\(OSError: No space left on device\); see the system console "
+                       r"for details\.$"):
+        bpy.ops.cfr.shape_index()
+    assert _snapshot() == before
+    assert "Traceback" in capsys.readouterr().err

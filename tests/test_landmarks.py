@@ -125,6 +125,8 @@ def test_wrong_units_and_a_face_turned_away_are_refused():
         prepare_face(face.with_vertices(face.vertices / 1000.0))
     with pytest.raises(MeshError, match="centimetres"):
         prepare_face(face.with_vertices(face.vertices / 10.0))
+    with pytest.raises(MeshError, match="millimetres read as metres"):
+        prepare_face(face.with_vertices(face.vertices * 1000.0))
     turned = face.with_vertices(face.vertices * [-1.0, -1.0, 1.0])  # 180 degrees about Z
     with pytest.raises(MeshError, match="toward -Y"):
         prepare_face(turned)

@@ -282,17 +282,22 @@ FACE_WIDTH_MM = (60.0, 400.0)
 
 def check_size(mesh: TriMesh, frame: Frame) -> None:
     """Raise MeshError when the mesh is too small or too large to be a face or head in
-    millimetres, naming the likely unit."""
+    millimetres (its coordinates after any unit conversion), naming the likely mistake."""
     width = float(np.ptp(mesh.vertices @ frame.right))
     lo, hi = FACE_WIDTH_MM
     if lo <= width <= hi:
         return
-    guess = next((name for name, f in (("metres", 1000.0), ("decimetres", 100.0),
-                                       ("centimetres", 10.0), ("inches", 25.4))
-                  if lo <= width * f <= hi), None)
-    unit = f"; it looks like {guess}" if guess and width < lo else ""
-    raise MeshError(f"The surface is {width:.3g} units wide, not a face in millimetres{unit}: "
-                    "give its units (--units, or the scene's unit scale in Blender).")
+    units = (("metres", 1000.0), ("decimetres", 100.0), ("centimetres", 10.0),
+             ("inches", 25.4))
+    if width < lo:
+        guess = next((name for name, f in units if lo <= width * f <= hi), None)
+        hint = f"; its numbers look like {guess}" if guess else ""
+    else:
+        guess = next((name for name, f in units if lo <= width / f <= hi), None)
+        hint = f"; its numbers look like millimetres read as {guess}" if guess else ""
+    raise MeshError(f"The surface is {width:.3g} mm wide at the units given, not a face "
+                    f"({lo:.0f}-{hi:.0f} mm){hint}: give its real units (--units, or Scene > "
+                    "Units > Unit Scale in Blender).")
 
 
 def check_facing(mesh: TriMesh, nose_tip: SurfacePoints, frame: Frame) -> None:
