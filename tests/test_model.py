@@ -129,6 +129,9 @@ def test_bad_model_files_are_refused_clearly(split, model, tmp_path):
         HFGGRModel.load(tmp_path / "pickled.npz")
     with pytest.raises(ModelError, match="does not exist"):
         HFGGRModel.load(tmp_path / "missing.npz")
+    (tmp_path / "notes.npz").write_text("not a model\n")  # a text file named like a model
+    with pytest.raises(ModelError, match="not an .npz archive"):
+        HFGGRModel.load(tmp_path / "notes.npz")
 
 
 def test_partial_skull_widens_the_uncertainty_where_bone_is_missing(cohort, split, model):
@@ -189,6 +192,26 @@ def test_training_grids_in_worker_processes_are_identical(split):
     g2, s2 = training_grids(sub, spec, jobs=2)
     assert np.array_equal(g1, g2) and s1.step == s2.step
     assert np.array_equal(s1.targets, s2.targets)
+
+
+def test_training_reports_progress_and_stops_when_the_callback_raises(split):
+    data = split[1]
+    sub = TrainingData(data.skulls[:6], data.faces[:6], data.skull_faces, data.face_faces,
+                       data.ids[:6], data.nose_tip)
+    seen = []
+    train(sub, n_paths=12, n_steps=5, folds=2, progress=lambda f, what: seen.append((f, what)))
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0 and 0 < fractions[0] < 1
+    assert any("face 6 of 6" in what for _, what in seen)
+
+    class Stop(Exception):
+        pass
+
+    def cancel(f, what):
+        if f > 0.3:
+            raise Stop
+    with pytest.raises(Stop):
+        train(sub, n_paths=12, n_steps=5, folds=2, progress=cancel)
 
 
 def test_pca_with_all_variance_keeps_every_mode():

@@ -29,6 +29,7 @@ import hashlib
 import json
 import time
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -65,6 +66,13 @@ SOFTWARE_VERSION = "0.1.0"
 
 
 _LOCAL_SEARCH: dict[str, LocalClosest] = {}
+
+#: progress(fraction in [0, 1], what is being done): called between the steps of training;
+#: an exception raised from it stops the training (how a user interface cancels it)
+Progress = Callable[[float, str], None]
+#: shares of the training time (measured on the demo cohort: grids ~65 %, fits and
+#: cross-validated reconstructions the rest), for the progress fraction
+_GRID_SHARE = 0.65
 
 
 class ModelError(ValueError):
@@ -443,6 +451,9 @@ def load_model(path: str | Path, expect_template: tuple[np.ndarray, np.ndarray] 
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"{path} does not exist.")
+    if not zipfile.is_zipfile(path):  # np.load would take it for a pickle and refuse that
+        raise ModelError(f"{path.name} is not an .npz archive (truncated, or not a model "
+                         "file at all): copy it again, or choose the .npz that training wrote.")
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
@@ -528,8 +539,8 @@ def _paths_only(args: tuple[np.ndarray, np.ndarray, GridSpec]) -> tuple[list, fl
     return paths, d_min
 
 
-def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1
-                   ) -> tuple[np.ndarray, GridSpec]:
+def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1,
+                   progress: Progress | None = None) -> tuple[np.ndarray, GridSpec]:
     """(S, N * 3) grid coordinates of every training face, and the spec with the model's
     fixed targets (angle division on the mean face) and step (the median d_min over the
     training faces / n_steps; on a face with a shorter path the outer points stop at the
@@ -543,7 +554,8 @@ def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1
     (oracle fit from the true grid: 2.9 mm with the least, 2.5 mm at 1.3 x).
 
     jobs > 1 traces the faces in that many worker processes (headless training; faces are
-    independent, so 2 cores take half the time)."""
+    independent, so 2 cores take half the time). progress: see `Progress`, called after
+    each face with the share of faces done."""
     nv = data.faces.shape[1]
     mean = TriMesh(data.faces.mean(axis=0).reshape(nv, 3), data.face_faces)
     if spec.targets is None:
@@ -558,9 +570,10 @@ def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=int(jobs)) as pool:
-            traced = list(pool.map(_paths_only, work, chunksize=4))
+            results = pool.map(_paths_only, work, chunksize=4)
+            traced = _reporting(results, len(work), progress)
     else:
-        traced = [_paths_only(w) for w in work]  # one per subject
+        traced = _reporting(map(_paths_only, work), len(work), progress)
     if spec.step is None:
         spec = replace(spec, step=float(np.median([t[1] for t in traced])) / spec.n_steps)
     radii = spec.step * np.arange(1, spec.n_steps + 1)
@@ -569,28 +582,44 @@ def training_grids(data: TrainingData, spec: GridSpec, jobs: int = 1
     return grids, spec
 
 
+def _reporting(results, n: int, progress: Progress | None) -> list:
+    """The list of `results` (an iterator of n items), calling progress after each."""
+    out = []
+    for k, r in enumerate(results, start=1):  # one per subject
+        out.append(r)
+        if progress is not None:
+            progress(k / n, f"geodesic grid of face {k} of {n}")
+    return out
+
+
 def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
           skull_explained: float = 0.99, face_explained: float = 0.98,
           max_pls_components: int = 15, folds: int = 5, seed: int = 0,
           cv_subjects: int = 48, uncertainty: bool = True, jobs: int = 1,
-          grids: tuple[np.ndarray, GridSpec] | None = None, frame: Frame | None = None
-          ) -> HFGGRModel:
+          grids: tuple[np.ndarray, GridSpec] | None = None, frame: Frame | None = None,
+          progress: Progress | None = None) -> HFGGRModel:
     """Train the HF-GGR model on a cohort in correspondence (see the module docstring).
     uncertainty=False skips the cross-validated reconstructions behind `cv_sd_mm` (zeros
     then), e.g. inside leave-one-out validation where only the errors are wanted. jobs:
     worker processes for the training grids (see `training_grids`).
     grids: precomputed (grids (S, N * 3), spec) from `training_grids` for these subjects,
-    e.g. computed once for all leave-one-out folds."""
+    e.g. computed once for all leave-one-out folds. progress: see `Progress`."""
     t0 = time.perf_counter()
     s = len(data.skulls)
     if s < 4:
         raise ValueError(f"Training needs at least 4 subjects, got {s}.")
     frame = Frame.blender_front() if frame is None else frame
     spec = GridSpec(n_paths, n_steps, data.nose_tip, frame.forward, frame.up)
+    def report(fraction: float, what: str) -> None:
+        if progress is not None:
+            progress(min(max(fraction, 0.0), 1.0), what)
+
     if grids is None:
-        y, spec = training_grids(data, spec, jobs=jobs)
+        y, spec = training_grids(data, spec, jobs=jobs, progress=lambda f, what: report(
+            _GRID_SHARE * f, what))
     else:
         y, spec = grids
+    report(_GRID_SHARE, "statistical models and the regression")
     t_grid = time.perf_counter() - t0
     # one common frame: each subject's skull (and with it its face and grid) rigidly
     # aligned to the mean skull; new skulls are aligned the same way before prediction
@@ -618,8 +647,11 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     sq = np.zeros(nv)
     grid_sq, n_grid = 0.0, 0
     skull_oos_sq, skull_oos_n = 0.0, 0
-    for train_idx, test_idx in KFold(min(folds, s), shuffle=True,
-                                     random_state=seed).split(xs):  # a few folds
+    n_folds = min(folds, s)
+    for fold_no, (train_idx, test_idx) in enumerate(KFold(n_folds, shuffle=True,
+                                                          random_state=seed).split(xs)):
+        report(_GRID_SHARE + (1 - _GRID_SHARE) * fold_no / n_folds,
+               f"cross-validation, fold {fold_no + 1} of {n_folds}")
         sp_ = PCA.fit(xs[train_idx], skull_explained)
         fp_ = PCA.fit(xf[train_idx], face_explained)
         held = xs[test_idx]
@@ -638,6 +670,7 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
             face = fold.reconstruct(data.skulls[t]).vertices
             sq += ((face - data.faces[t]) ** 2).sum(axis=1)
     cv_sd = np.sqrt(sq / max(len(cv_pick), 1))
+    report(1.0, "done")
     meta = {
         "training_ids": list(data.ids), "n_subjects": s,
         "parameters": {"n_paths": n_paths, "n_steps": n_steps,
