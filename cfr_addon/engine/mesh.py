@@ -410,8 +410,11 @@ def duplicate_face_mask(mesh: TriMesh) -> np.ndarray:
     if mesh.n_faces == 0:
         return np.zeros(0, dtype=bool)
     s = np.sort(mesh.faces, axis=1)
-    _, first, inverse = np.unique(s, axis=0, return_index=True, return_inverse=True)
-    return first[inverse.ravel()] != np.arange(mesh.n_faces)
+    order = np.lexsort((s[:, 2], s[:, 1], s[:, 0]))  # stable: the first copy comes first
+    ss = s[order]
+    out = np.zeros(mesh.n_faces, dtype=bool)
+    out[order[1:]] = (ss[1:] == ss[:-1]).all(axis=1)
+    return out
 
 
 def nonmanifold_vertex_mask(mesh: TriMesh) -> np.ndarray:
@@ -437,10 +440,11 @@ def nonmanifold_vertex_mask(mesh: TriMesh) -> np.ndarray:
         cols.append(corner_id[fb, cb])
     r, c = np.concatenate(rows), np.concatenate(cols)
     g = sp.coo_matrix((np.ones(r.size), (r, c)), shape=(3 * nf, 3 * nf))
-    _, lab = connected_components(g, directed=False)
-    pairs = np.unique(np.stack([f.ravel(), lab], axis=1), axis=0)
-    fans = np.bincount(pairs[:, 0], minlength=mesh.n_vertices)
-    return fans > 1
+    n_lab, lab = connected_components(g, directed=False)
+    # linked corners share their vertex, so every group (fan) belongs to one vertex
+    fan_vertex = np.empty(n_lab, dtype=np.int64)
+    fan_vertex[lab] = f.ravel()
+    return np.bincount(fan_vertex, minlength=mesh.n_vertices) > 1
 
 
 def inconsistent_edge_mask(mesh: TriMesh) -> np.ndarray:
