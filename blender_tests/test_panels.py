@@ -6,10 +6,11 @@ import bpy
 from helpers import add_face, make_active
 
 from cfr_addon.blender import panels
-from cfr_addon.blender.runner import StepsMixin
+from cfr_addon.blender.runner import StepsMixin, unexpected_error_text
 from cfr_addon.engine.mesh import MeshError
 from cfr_addon.engine.shapes import face_surface
 
+FACE = face_surface(6.0)
 
 class _OpProps:
     """What layout.operator() returns: only the operator's own properties may be set."""
@@ -106,15 +107,16 @@ class _Ctx:
 
 
 class _Event:
-    def __init__(self, type_, timer=None):
-        self.type, self.timer = type_, timer
+    def __init__(self, type_, timer=None, ctrl=False):
+        self.type, self.timer, self.ctrl, self.oskey = type_, timer, ctrl, False
 
 
 class _Op(StepsMixin):
     bl_label = "Test Step"
 
-    def __init__(self, fail_at=None):
+    def __init__(self, fail_at=None, error=None):
         self.written, self.reports, self.fail_at = [], [], fail_at
+        self.error = error or MeshError("The mesh is bad; fix it.")
 
     def report(self, level, text):
         self.reports.append((set(level), text))
@@ -122,20 +124,20 @@ class _Op(StepsMixin):
     def steps(self, context):
         for k in range(3):
             if k == self.fail_at:
-                raise MeshError("The mesh is bad; fix it.")
+                raise self.error
             yield f"step {k}"
         self.written.append("result")  # writes only after the last yield
 
 
-def _drive(op, events):
-    ctx = _Ctx()
+def _drive(op, events, ctx=None):
+    ctx = ctx or _Ctx()
     assert op.start_modal(ctx) == {"RUNNING_MODAL"}
     timer = op._timer
     out = None
     for e in events:
-        ev = _Event(e, timer if e == "TIMER" else None)
+        ev = e if isinstance(e, _Event) else _Event(e, timer if e == "TIMER" else None)
         out = op.modal(ctx, ev)
-        if out != {"RUNNING_MODAL"}:
+        if out not in ({"RUNNING_MODAL"}, {"PASS_THROUGH"}):
             break
     return out, ctx
 
@@ -165,6 +167,49 @@ def test_a_user_error_in_the_modal_path_is_reported():
     out, _ = _drive(op, ["TIMER", "TIMER", "TIMER"])
     assert out == {"CANCELLED"} and op.written == []
     assert op.reports == [({"ERROR"}, "The mesh is bad; fix it.")]
+
+
+def test_other_events_pass_through_while_it_works_but_undo_waits():
+    op = _Op()
+    ctx = _Ctx()
+    assert op.start_modal(ctx) == {"RUNNING_MODAL"}
+    for kind in ("MOUSEMOVE", "MIDDLEMOUSE", "WHEELUPMOUSE", "NUMPAD_1", "LEFTMOUSE"):
+        assert op.modal(ctx, _Event(kind)) == {"PASS_THROUGH"}  # orbit, zoom, views
+    assert op.modal(ctx, _Event("TIMER", object())) == {"PASS_THROUGH"}  # someone's timer
+    assert op.modal(ctx, _Event("Z", ctrl=True)) == {"RUNNING_MODAL"}  # undo: swallowed
+    assert op._gen is not None and op.written == []
+    op.cancel(ctx)
+
+
+def test_an_unexpected_error_in_the_modal_path_is_one_sentence(capsys):
+    op = _Op(fail_at=1, error=OSError("No space left on device"))
+    out, _ = _drive(op, ["TIMER", "TIMER", "TIMER"])
+    assert out == {"CANCELLED"} and op.written == [] and op._gen is None
+    assert op.reports == [({"ERROR"}, "step 0 failed unexpectedly (OSError: No space left "
+                                      "on device); see the system console for details.")]
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_unexpected_error_text_drops_the_seconds_counter():
+    assert unexpected_error_text("Training on 40 subjects (12 s)", MemoryError()) == (
+        "Training on 40 subjects failed unexpectedly (MemoryError); see the system console "
+        "for details.")
+
+
+def test_a_watched_object_deleted_meanwhile_cancels_before_writing(fresh_scene):
+    obj = add_face(FACE, "Gone")
+
+    class Ctx(_Ctx):
+        active_object = obj
+
+    op = _Op()
+    ctx = Ctx()
+    assert op.start_modal(ctx) == {"RUNNING_MODAL"}
+    timer = op._timer
+    assert op.modal(ctx, _Event("TIMER", timer)) == {"RUNNING_MODAL"}
+    bpy.data.objects.remove(obj)
+    assert op.modal(ctx, _Event("TIMER", timer)) == {"CANCELLED"}
+    assert op.written == [] and "Gone changed meanwhile" in op.reports[-1][1]
 
 
 def test_the_synchronous_path_is_the_same_code():

@@ -416,6 +416,9 @@ class CFR_OT_evaluate(StepsMixin, bpy.types.Operator):
     def poll(cls, context):
         return _poll(cls, _eval_problem(context))
 
+    def watched(self, context) -> list:
+        return [context.scene.cfr.original, context.scene.cfr.reconstruction]
+
     def steps(self, context) -> Iterator[str]:
         s = context.scene.cfr
         orig, recon = s.original, s.reconstruction

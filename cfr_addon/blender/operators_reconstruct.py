@@ -476,6 +476,9 @@ class CFR_OT_train_model(StepsMixin, bpy.types.Operator):
     def poll(cls, context):
         return _poll(cls, train_problem(context))
 
+    def watched(self, context) -> list:
+        return []  # reads files only
+
     def steps(self, context) -> Iterator[str]:
         s = context.scene.cfr
         folder, out = train_paths(context)

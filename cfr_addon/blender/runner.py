@@ -6,6 +6,13 @@ An operator using `StepsMixin` defines `steps(context)`, a generator that comput
 and yields a status message before each long step; it writes its results to Blender data
 only after the last yield, so a cancelled or failed run leaves nothing half-written. Bad
 input is a MeshError/ValueError with one sentence for the user; it becomes an ERROR report.
+Anything else (a bug, LinAlgError, OSError, MemoryError) is reported as one sentence naming
+the step, with the traceback printed to the system console.
+
+While a modal run waits, other events pass through so the user can orbit and zoom; Esc
+cancels, and undo waits until the run ends. Should an object the run reads (`watched`) be
+removed, renamed, put into Edit Mode or change its vertex count meanwhile, the run is
+cancelled before anything is written.
 
 In background mode (and in the bpy module) `bpy.ops.x('INVOKE_DEFAULT')` runs execute()
 and timers never fire, so the modal path is only taken when not bpy.app.background.
@@ -13,6 +20,8 @@ and timers never fire, so the modal path is only taken when not bpy.app.backgrou
 
 from __future__ import annotations
 
+import re
+import traceback
 from collections.abc import Iterator
 
 import bpy
@@ -20,6 +29,31 @@ import bpy
 from ..engine.mesh import MeshError
 
 USER_ERRORS = (MeshError, ValueError)
+_ELAPSED = re.compile(r" \(\d+ s\)$")  # the seconds counter of a waiting step
+
+
+def unexpected_error_text(step: str, error: BaseException) -> str:
+    """One sentence for an error that is not the user's: the step, the error, where to look."""
+    what = type(error).__name__ + (f": {error}" if str(error) else "")
+    return f"{_ELAPSED.sub('', step)} failed unexpectedly ({what}); see the system " \
+        "console for details."
+
+
+def _snapshot(objs: list) -> tuple[tuple[str, int, int], ...]:
+    """(name, session_uid, vertex count) of each object, to spot changes without keeping
+    a pointer that could dangle once the object is deleted."""
+    return tuple((o.name, o.session_uid, len(o.data.vertices) if o.type == "MESH" else -1)
+                 for o in objs if o is not None)
+
+
+def _changed(snapshot: tuple[tuple[str, int, int], ...]) -> str | None:
+    """The name of the first object that is gone or changed since the snapshot, or None."""
+    for name, uid, n in snapshot:
+        o = bpy.data.objects.get(name)
+        if o is None or o.session_uid != uid or o.mode == "EDIT" or (
+                o.type == "MESH" and len(o.data.vertices) != n):
+            return name
+    return None
 
 
 def set_status(context: bpy.types.Context, text: str | None) -> None:
@@ -42,19 +76,35 @@ class StepsMixin:
 
     _timer = None
     _gen: Iterator[str] | None = None
+    _step = ""
+    _watch: tuple = ()
 
     def steps(self, context: bpy.types.Context) -> Iterator[str]:  # pragma: no cover
         raise NotImplementedError
         yield ""
 
+    def watched(self, context) -> list:
+        """Objects that must not change during a modal run (default: the active one)."""
+        return [getattr(context, "active_object", None)]
+
+    def _fail(self, error: Exception) -> set[str]:
+        """Report an error raised by steps() and cancel."""
+        if isinstance(error, USER_ERRORS):
+            self.report({"ERROR"}, str(error))
+        else:
+            traceback.print_exception(error)
+            self.report({"ERROR"}, unexpected_error_text(self._step or self.bl_label, error))
+        return {"CANCELLED"}
+
     # -------------------------------------------------------------- synchronous
     def execute(self, context: bpy.types.Context) -> set[str]:
+        self._step = ""
         try:
             for message in self.steps(context):
+                self._step = message
                 set_status(context, message)
-        except USER_ERRORS as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except Exception as e:
+            return self._fail(e)
         finally:
             set_status(context, None)
         return {"FINISHED"}
@@ -66,6 +116,8 @@ class StepsMixin:
         return self.start_modal(context)
 
     def start_modal(self, context: bpy.types.Context) -> set[str]:
+        self._step = ""
+        self._watch = _snapshot(self.watched(context))
         self._gen = self.steps(_LiveContext())
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.05, window=context.window)
@@ -87,25 +139,30 @@ class StepsMixin:
 
     def modal(self, context: bpy.types.Context, event) -> set[str]:
         if event.type == "ESC":
-            self._finish(context)
-            self.report({"WARNING"}, f"{self.bl_label} cancelled; nothing was changed.")
-            return {"CANCELLED"}
+            return self._cancel(context, "cancelled")
+        if event.type == "Z" and (event.ctrl or event.oskey):
+            return {"RUNNING_MODAL"}  # undo would swap the data under the computation
         if event.type != "TIMER" or event.timer is not self._timer:
-            return {"RUNNING_MODAL"}  # the scene must not change under the computation
+            return {"PASS_THROUGH"}  # orbit, zoom, pan while it works
+        changed = _changed(self._watch)
+        if changed is not None:
+            return self._cancel(context, f"cancelled because {changed} changed meanwhile")
         try:
             message = next(self._gen)
         except StopIteration:
             self._finish(context)
             return {"FINISHED"}
-        except USER_ERRORS as e:
+        except Exception as e:
             self._finish(context)
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        except Exception:
-            self._finish(context)
-            raise
+            return self._fail(e)
+        self._step = message
         set_status(context, f"{message} (Esc to cancel)")
         return {"RUNNING_MODAL"}
+
+    def _cancel(self, context: bpy.types.Context, why: str) -> set[str]:
+        self._finish(context)
+        self.report({"WARNING"}, f"{self.bl_label} {why}; nothing was changed.")
+        return {"CANCELLED"}
 
     def cancel(self, context: bpy.types.Context) -> None:
         self._finish(context)
