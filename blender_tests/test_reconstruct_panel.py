@@ -284,7 +284,13 @@ def test_esc_while_the_demo_model_trains_writes_nothing_but_keeps_the_model(
     import threading
 
     monkeypatch.setattr(R, "DEMO_SUBJECTS", 5)
-    monkeypatch.setattr(R, "demo_cache_dir", lambda create=True: tmp_path)
+    asked_from = []  # the cache folder comes from bpy: only the main thread may ask
+
+    def cache_dir(create=True):
+        asked_from.append(threading.current_thread().name)
+        return tmp_path
+
+    monkeypatch.setattr(R, "demo_cache_dir", cache_dir)
     monkeypatch.setattr(R, "_DEMO", {})
     _skull(fresh_scene, trained)
     fresh_scene.cfr.model_source = "DEMO"
@@ -301,6 +307,7 @@ def test_esc_while_the_demo_model_trains_writes_nothing_but_keeps_the_model(
             th.join(120.0)
     assert R.demo_model_ready() and list(tmp_path.glob("demo_model_n5_*.npz"))
     assert set(bpy.data.objects.keys()) == names
+    assert asked_from and "cfr-worker" not in asked_from
 
 
 # ------------------------------------------------------------------ undo, files

@@ -116,14 +116,16 @@ def demo_model_ready() -> bool:
     return key in _DEMO or _demo_path(key, create=False).is_file()
 
 
-def demo_model() -> HFGGRModel:
-    """The demo model: from memory, else the cached file, else trained now on the demo
-    cohort (~20 s for 40 subjects) and cached. Thread-safe; blocks while training."""
+def demo_model(path: Path | None = None) -> HFGGRModel:
+    """The demo model: from memory, else the cached file `path` (default: _demo_path), else
+    trained now on the demo cohort (~20 s for 40 subjects) and cached there. Blocks while
+    training. Thread-safe when `path` is given: finding the default asks bpy, so a worker
+    thread gets the path resolved on the main thread."""
     key = _demo_key()
     with _DEMO_LOCK:
         if key in _DEMO:
             return _DEMO[key]
-        path = _demo_path(key)
+        path = _demo_path(key) if path is None else path
         model = None
         if path.is_file():
             try:
@@ -422,9 +424,10 @@ class CFR_OT_reconstruct(StepsMixin, bpy.types.Operator):
                 yield "Loading the demo model"
                 model = demo_model()
             else:
+                path = _demo_path(_demo_key())  # bpy: on the main thread, not in the worker
                 model = yield from in_worker(
-                    demo_model, "Training the demo model on the SYNTHETIC demo cohort "
-                                "(first use only, about 20 s)")
+                    lambda: demo_model(path), "Training the demo model on the SYNTHETIC "
+                                              "demo cohort (first use only, about 20 s)")
         else:
             path = model_file(s.model_path)
             label = str(path)
