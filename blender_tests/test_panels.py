@@ -233,3 +233,36 @@ def test_the_modal_steps_see_the_current_context_not_a_stored_one(fresh_scene):
     out, _ = _drive(Op(), ["TIMER", "TIMER"])
     assert out == {"FINISHED"}
     assert seen == [bpy.context.scene.name, bpy.context.view_layer.name]
+
+
+def test_a_confirmed_auto_label_rerun_is_modal_too(fresh_scene, monkeypatch):
+    """With CFR_* groups present the first click asks; the popup's button invokes the
+    operator again (confirmed) and that run is the modal one, not a bare execute()."""
+    from cfr_addon.blender import operators, runner
+
+    obj = add_face(FACE)
+    obj.vertex_groups.new(name="CFR_nose")
+    monkeypatch.setattr(runner, "interactive", lambda context: True)
+
+    class Ctx(_Ctx):
+        active_object = obj
+
+    class Fake:
+        def __init__(self, confirmed):
+            self.confirmed = confirmed
+
+        def start_modal(self, context):
+            return {"RUNNING_MODAL"}
+
+    ctx = Ctx()
+    op = operators.CFR_OT_auto_regions
+    assert op.invoke(Fake(False), ctx, None) == {"CANCELLED"}  # asked, nothing run
+    ((name, (draw,)),) = ctx.window_manager.calls
+    assert name == "popup_menu"
+    log = []
+    menu = type("M", (), {"layout": Layout(log)})()
+    draw(menu, ctx)
+    assert ("operator", "cfr.auto_regions") in log
+    assert menu.layout.operator_context == "INVOKE_DEFAULT"
+    assert op.invoke(Fake(True), ctx, None) == {"RUNNING_MODAL"}
+    assert bpy.ops.cfr.auto_regions.get_rna_type().properties["confirmed"].is_skip_save

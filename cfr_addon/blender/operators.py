@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import bmesh
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
 from mathutils import Vector
 
 from ..engine.curvature import RADIUS, SMOOTHING, principal_curvatures
@@ -25,7 +25,7 @@ from ..engine.mesh import MeshError, compose, drop_degenerate_faces, weld_vertic
 from ..engine.network import geodesic_grid, geodesic_network, tangent_basis
 from ..engine.proximity import closest_points
 from ..engine.regions import REGIONS, UNLABELLED, labels_from_weights, vertex_regions
-from . import convert, faces, layers
+from . import convert, faces, layers, runner
 from .faces import MID_BROW, NOSE_TIP
 from .layers import (  # noqa: F401  (the layer names, also imported from here)
     ATTR_DEVIATION,
@@ -318,6 +318,14 @@ class CFR_OT_shape_index(StepsMixin, bpy.types.Operator):
 
 
 # ====================================================================== regions
+def _draw_replace_groups(menu, context) -> None:
+    """The confirmation popup of a repeated Auto-Label."""
+    layout = menu.layout
+    layout.label(text="The CFR_* vertex groups (and any painting in them) are replaced.")
+    layout.operator_context = "INVOKE_DEFAULT"
+    layout.operator("cfr.auto_regions", text="Replace", icon="CHECKMARK").confirmed = True
+
+
 class CFR_OT_auto_regions(StepsMixin, bpy.types.Operator):
     """Label the six facial regions automatically: vertex groups CFR_forehead ...
     CFR_chin, the cfr_region attribute and the 'CFR Regions' colour layer. Replaces
@@ -327,18 +335,23 @@ class CFR_OT_auto_regions(StepsMixin, bpy.types.Operator):
     bl_label = "Auto-Label Regions"
     bl_options = _OPTIONS
 
+    confirmed: BoolProperty(name="Replace Groups", options={"HIDDEN", "SKIP_SAVE"},
+                            description="Replace existing CFR_* groups without asking")
+
     @classmethod
     def poll(cls, context):
         return _poll(cls, _problem_setup(context))
 
     def invoke(self, context, event):
         obj = context.active_object
-        if any(obj.vertex_groups.get(g) for g in GROUPS) and not bpy.app.background:
-            return context.window_manager.invoke_confirm(
-                self, event, title="Replace region groups?",
-                message="The CFR_* vertex groups (and any painting in them) are replaced.",
-                confirm_text="Replace")
-        return super().invoke(context, event)
+        if (not self.confirmed and runner.interactive(context)
+                and any(obj.vertex_groups.get(g) for g in GROUPS)):
+            # Not invoke_confirm: Blender would then call execute(), with no progress or
+            # Esc. The popup's button invokes this operator again, confirmed, and modal.
+            context.window_manager.popup_menu(_draw_replace_groups,
+                                              title="Replace region groups?", icon="QUESTION")
+            return {"CANCELLED"}
+        return StepsMixin.invoke(self, context, event)
 
     def steps(self, context) -> Iterator[str]:
         obj = context.active_object

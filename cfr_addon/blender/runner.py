@@ -56,6 +56,11 @@ def _changed(snapshot: tuple[tuple[str, int, int], ...]) -> str | None:
     return None
 
 
+def interactive(context) -> bool:
+    """Whether a modal run is possible: a window, and not background mode."""
+    return not bpy.app.background and getattr(context, "window", None) is not None
+
+
 def set_status(context: bpy.types.Context, text: str | None) -> None:
     ws = getattr(context, "workspace", None)
     if ws is not None:
@@ -111,7 +116,7 @@ class StepsMixin:
 
     # -------------------------------------------------------------- interactive
     def invoke(self, context: bpy.types.Context, event) -> set[str]:
-        if bpy.app.background or context.window is None:
+        if not interactive(context):
             return self.execute(context)
         return self.start_modal(context)
 
