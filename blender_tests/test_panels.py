@@ -266,3 +266,13 @@ def test_a_confirmed_auto_label_rerun_is_modal_too(fresh_scene, monkeypatch):
     assert menu.layout.operator_context == "INVOKE_DEFAULT"
     assert op.invoke(Fake(True), ctx, None) == {"RUNNING_MODAL"}
     assert bpy.ops.cfr.auto_regions.get_rna_type().properties["confirmed"].is_skip_save
+
+
+def test_a_greyed_show_button_says_what_to_run_first(fresh_scene):
+    add_face(FACE)
+    log = _draw_all(bpy.context)
+    assert ("label", "(no layer yet: run Compute Shape Index first)") in log
+    assert ("label", "(no layer yet: run Auto-Label Regions first)") in log
+    bpy.ops.cfr.shape_index()
+    log = _draw_all(bpy.context)
+    assert ("label", "(no layer yet: run Compute Shape Index first)") not in log

@@ -54,11 +54,21 @@ def _swatch_row(layout, entries: list[tuple[str, str]]) -> None:
         col.label(text=text, icon_value=legend.icon(name))
 
 
+#: What makes each colour layer, for the reason under a greyed-out Show button.
+_MADE_BY = {COLOR_SHAPE_INDEX: "Compute Shape Index", COLOR_REGIONS: "Auto-Label Regions",
+            COLOR_DEVIATION: "Evaluate", COLOR_SIMILARITY: "Evaluate",
+            COLOR_UNCERTAINTY: "Reconstruct Face"}
+
+
 def _show_button(layout, obj, layer: str) -> None:
+    """'Show <layer>', greyed out with the step to run first when the layer is missing."""
+    is_mesh = obj is not None and obj.type == "MESH"
+    has = is_mesh and obj.data.color_attributes.get(layer) is not None
     row = layout.row()
-    row.enabled = obj is not None and obj.type == "MESH" and \
-        obj.data.color_attributes.get(layer) is not None
+    row.enabled = has
     row.operator("cfr.show_layer", text=f"Show {layer}", icon="HIDE_OFF").layer = layer
+    if is_mesh and not has:
+        layout.label(text=f"(no layer yet: run {_MADE_BY[layer]} first)")
 
 
 def _fmt(x, digits: int = 3) -> str:
