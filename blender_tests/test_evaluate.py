@@ -113,11 +113,37 @@ def test_landmarks_set_on_the_faces_are_used(pair):
         make_active(o)
         bpy.ops.cfr.face_setup()
     bpy.ops.cfr.evaluate()
+    assert b["cfr_similarity_global"] == pytest.approx(_engine_with_landmarks(a, b), abs=1e-12)
+
+
+def _engine_with_landmarks(a, b) -> float:
+    def lm(o, role):
+        return faces.landmark_mm(bpy.context, o, role)
+
     ev = evaluate(convert.object_to_trimesh(a), convert.object_to_trimesh(b),
                   frame=Frame.blender_front(),
-                  original_nose_tip=faces.landmark_mm(bpy.context, a, faces.NOSE_TIP),
-                  reconstruction_nose_tip=faces.landmark_mm(bpy.context, b, faces.NOSE_TIP))
-    assert b["cfr_similarity_global"] == pytest.approx(ev.similarity.global_, abs=1e-12)
+                  original_nose_tip=lm(a, faces.NOSE_TIP),
+                  reconstruction_nose_tip=lm(b, faces.NOSE_TIP),
+                  original_mid_brow=lm(a, faces.MID_BROW),
+                  reconstruction_mid_brow=lm(b, faces.MID_BROW))
+    return ev.similarity.global_
+
+
+def test_a_mid_brow_set_by_hand_is_used(pair):
+    a, b = pair
+    for o in (a, b):
+        make_active(o)
+        bpy.ops.cfr.face_setup()
+    bpy.ops.cfr.evaluate()
+    auto = b["cfr_similarity_global"]
+    # the original's mid-brow moved by hand, 12 mm to the subject's left along the brow
+    make_active(a)
+    bpy.context.scene.cursor.location = faces.mm_to_world(
+        bpy.context, faces.landmark_mm(bpy.context, a, faces.MID_BROW) + [12.0, 0.0, 0.0])
+    assert bpy.ops.cfr.landmark_from_cursor(which=faces.MID_BROW) == {"FINISHED"}
+    bpy.ops.cfr.evaluate()
+    assert b["cfr_similarity_global"] == pytest.approx(_engine_with_landmarks(a, b), abs=1e-12)
+    assert abs(b["cfr_similarity_global"] - auto) > 1e-6
 
 
 def test_evaluate_survives_undo_and_redo(pair):

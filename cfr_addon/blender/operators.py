@@ -448,6 +448,8 @@ class CFR_OT_evaluate(StepsMixin, bpy.types.Operator):
         ev = evaluate(a.mesh, b.mesh, frame=frame,
                       original_nose_tip=faces.landmark_mm(context, orig, NOSE_TIP),
                       reconstruction_nose_tip=faces.landmark_mm(context, recon, NOSE_TIP),
+                      original_mid_brow=faces.landmark_mm(context, orig, MID_BROW),
+                      reconstruction_mid_brow=faces.landmark_mm(context, recon, MID_BROW),
                       user_labels=user, n_geodesics=s.n_geodesics, n_iso=s.n_iso,
                       crop_radius=_crop(context),
                       smoothing_mm=s.smoothing_mm if s.smoothing_mm > 0 else None)
