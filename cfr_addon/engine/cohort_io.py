@@ -1,6 +1,12 @@
 """Minimal, vectorised triangle-mesh files for cohort folders: PLY (binary little-endian or
-ASCII) and Wavefront OBJ, write and read. Only what cohorts need: vertex positions and
-triangle (or polygon, fan-triangulated) faces; other properties are skipped on reading.
+ASCII) and Wavefront OBJ, write and read; STL (binary or ASCII), read. Only what cohorts
+need: vertex positions and triangle (or polygon, fan-triangulated) faces; other properties
+are skipped on reading.
+
+STL stores each triangle's corners, not shared vertices: corners at exactly the same
+coordinates are welded into one vertex, numbered in the order they first appear. Meshes
+exported from one template topology (the same triangles in the same order) therefore read
+back with the same faces, which is what a cohort needs.
 
 Lives beside the cohort code for now; a general mesh I/O module may take it over.
 """
@@ -39,7 +45,7 @@ def write_ply(path: str | Path, mesh: TriMesh, comment: str = "") -> None:
 
 
 def _bad(path, why: str) -> MeshError:
-    return MeshError(f"{Path(path).name}: {why}; re-export it as PLY or OBJ with triangles.")
+    return MeshError(f"{path}: {why}; re-export it as PLY, OBJ or STL with triangles.")
 
 
 def read_ply(path: str | Path) -> TriMesh:
@@ -203,6 +209,45 @@ def read_obj(path: str | Path) -> TriMesh:
     return TriMesh(v, f)
 
 
+_STL_RECORD = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+_STL_VERTEX = re.compile(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)")
+
+
+def read_stl(path: str | Path) -> TriMesh:
+    """Read a binary or ASCII STL file; exactly coincident corners become one vertex,
+    numbered in order of first appearance (see the module docstring)."""
+    data = Path(path).read_bytes()
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    want = 84 + _STL_RECORD.itemsize * n
+    ascii_rows = _STL_VERTEX.findall(data) if data.lstrip()[:5].lower() == b"solid" else []
+    if n >= 0 and len(data) == want:
+        rec = np.frombuffer(data, dtype=_STL_RECORD, count=n, offset=84)
+        corners = rec["corners"].reshape(-1, 3).astype(np.float64)
+    elif ascii_rows:
+        corners = np.array(ascii_rows, dtype=np.float64)
+        if len(corners) % 3:
+            raise _bad(path, "an ASCII STL facet does not have three vertices")
+    elif 0 < len(data) < want:
+        raise _bad(path, f"truncated binary STL ({len(data)} bytes, its header announces "
+                   f"{n} triangles = {want} bytes)")
+    else:
+        raise _bad(path, "not an STL file (neither binary with a matching size nor ASCII)")
+    if len(corners) == 0:
+        raise _bad(path, "the STL file holds no triangles")
+    return weld(corners)
+
+
+def weld(corners: np.ndarray) -> TriMesh:
+    """A mesh from a triangle soup (3F, 3): corners with exactly equal coordinates share a
+    vertex; vertices are numbered in order of first appearance."""
+    corners = np.asarray(corners, dtype=np.float64) + 0.0  # -0.0 -> 0.0: one key per point
+    uniq, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return TriMesh(uniq[order], rank[np.asarray(inverse).reshape(-1)].reshape(-1, 3))
+
+
 def write_mesh(path: str | Path, mesh: TriMesh, comment: str = "") -> None:
     """Write PLY or OBJ by the file's extension."""
     ext = Path(path).suffix.lower()
@@ -214,14 +259,27 @@ def write_mesh(path: str | Path, mesh: TriMesh, comment: str = "") -> None:
         raise ValueError(f"Cannot write {ext!r} meshes; use .ply or .obj.")
 
 
+_READERS = {".ply": read_ply, ".obj": read_obj, ".stl": read_stl}
+
+
 def read_mesh(path: str | Path) -> TriMesh:
-    """Read PLY or OBJ by the file's extension."""
+    """Read PLY, OBJ or STL by the file's extension. A damaged file (truncated, bad
+    numbers) raises MeshError naming it."""
     p = Path(path)
     if not p.is_file():
         raise MeshError(f"Mesh file {p} does not exist; check the path in cohort.csv.")
-    ext = p.suffix.lower()
-    if ext == ".ply":
-        return read_ply(p)
-    if ext == ".obj":
-        return read_obj(p)
-    raise MeshError(f"{p.name}: cannot read {ext!r} files here; convert it to PLY or OBJ.")
+    reader = _READERS.get(p.suffix.lower())
+    if reader is None:
+        raise MeshError(f"{p.name}: cannot read {p.suffix.lower()!r} files here; convert it "
+                        "to PLY, OBJ or STL.")
+    try:
+        return reader(p)
+    except MeshError as e:
+        if str(p) in str(e):
+            raise
+        raise MeshError(f"{p} is unusable ({' '.join(str(e).split())}); check the file or "
+                        "re-export it.") from None
+    except (ValueError, IndexError, KeyError, UnicodeError, OverflowError) as e:
+        why = " ".join(str(e).split()) or type(e).__name__
+        raise MeshError(f"{p} is unreadable ({why}); it may be truncated or damaged: "
+                        "re-export it.") from None
