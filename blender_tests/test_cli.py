@@ -11,6 +11,7 @@ import csv
 import hashlib
 import importlib.util
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -33,8 +34,12 @@ FAST = ("--geodesics", "24", "--iso", "12")
 
 
 def cli(*args, py=sys.executable) -> subprocess.CompletedProcess:
+    """Run cfr.py. Others commit to this checkout while the suite runs, and a new commit
+    between two runs rightly refuses --resume (the git commit is part of a run's
+    provenance), so the runs here see no git repository: git_commit is None for all."""
+    env = os.environ | {"GIT_DIR": str(ROOT / "no-such-git-dir")}
     return subprocess.run([str(py), str(CLI), *map(str, args)], capture_output=True,
-                          text=True, timeout=900)
+                          text=True, timeout=900, env=env)
 
 
 def errors(r) -> list[str]:
@@ -347,17 +352,23 @@ def test_plain_python_falls_back_to_the_engine_readers(demo, tmp_path):
     out, _ = demo
     skull = out / "cohort/meshes/demo012_skull.ply"
     _write_stl(tmp_path / "s.stl", read_mesh(skull))
+    data = (tmp_path / "s.stl").read_bytes()
+    (tmp_path / "s.stl").write_bytes(data[: len(data) // 2])  # the engine reads STL too
     res = tmp_path / "plain"
     r = cli("reconstruct", skull, tmp_path / "s.stl", "--model", out / "model.npz", "-o", res,
             *FAST, py=ENGINE_PY)
     assert r.returncode == 1
-    assert len(errors(r)) == 1 and "s.stl" in errors(r)[0] and "Blender" in errors(r)[0]
+    assert len(errors(r)) == 1 and "s.stl" in errors(r)[0] and "truncated" in errors(r)[0]
     rep = json.loads((res / "report.json").read_text())
     assert rep["run"]["software"]["blender"] is None
     assert "engine" in rep["run"]["software"]["mesh_io"]
     ok = records(res)["demo012_skull"]
     assert ok["status"] == "ok" and "no .blend" in ok["warnings"][0]
     assert "blend" not in ok["outputs"] and (res / ok["outputs"]["face"]).is_file()
+    # the warning is in the case's progress line and its cases.csv row, not only the JSON
+    assert re.search(r"\] demo012_skull: ok .*- warning: no \.blend", r.stdout)
+    row = {x["id"]: x for x in csv_rows(res / "cases.csv")}["demo012_skull"]
+    assert "no .blend" in row["warnings"]
 
 
 def test_units_are_converted_and_recorded(demo, tmp_path, fresh_scene):

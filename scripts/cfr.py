@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import functools
 import json
 import os
 import platform
@@ -83,7 +84,13 @@ from cfr_addon.engine.regions import (  # noqa: E402
     UNLABELLED,
     vertex_regions,
 )
-from cfr_addon.engine.similarity import Similarity, ratings_agreement, read_ratings  # noqa: E402
+from cfr_addon.engine.similarity import (  # noqa: E402
+    Similarity,
+    ratings_agreement,
+    read_ratings,
+    region_global_correlation,
+    region_means,
+)
 from cfr_addon.engine.validation import (  # noqa: E402
     METHODS,
     CaseResult,
@@ -118,7 +125,12 @@ def one_line(exc: BaseException) -> str:
 
 # ======================================================================= environment
 def software() -> dict:
-    """Versions of everything that shapes a result."""
+    """Versions of everything that shapes a result (a fresh copy; found once a process)."""
+    return dict(_software())
+
+
+@functools.lru_cache(maxsize=1)
+def _software() -> dict:
     import scipy
     import sklearn
 
@@ -144,6 +156,12 @@ def software() -> dict:
     except (OSError, subprocess.SubprocessError):
         info["git_commit"] = None
     return info
+
+
+def provenance(sw: dict) -> dict:
+    """What --resume and merge compare of software(): the engine version and the git
+    commit of the checkout (None outside a git checkout)."""
+    return {k: sw.get(k) for k in ("cfr_engine", "git_commit")}
 
 
 def launcher() -> list[str]:
@@ -204,9 +222,12 @@ def _supported(op, **kwargs) -> dict:
 
 # =========================================================================== mesh I/O
 def new_scene(units: str):
-    """An empty scene whose unit is the files' unit (1 Blender unit = 1 file unit)."""
+    """An empty scene whose unit is the files' unit (1 Blender unit = 1 file unit). The
+    factory startup file is loaded without touching the preferences
+    (read_factory_settings would also reset them and disable the enabled extension whose
+    wheels supply scipy and scikit-learn)."""
     with captured_output():
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     sc = bpy.context.scene
     sc.unit_settings.system = "METRIC"
     sc.unit_settings.scale_length = UNITS_TO_MM[units] / 1000.0
@@ -217,7 +238,8 @@ def new_scene(units: str):
 
 class MeshFiles:
     """Reading and writing meshes in one unit (`units`, converted to and from mm): with
-    Blender's importers/exporters when bpy is importable, else the engine's OBJ/PLY code.
+    Blender's importers/exporters when bpy is importable, else the engine's readers
+    (OBJ/PLY/STL) and writers (OBJ/PLY).
     Coordinates are taken as they are in the file: no axis conversion (the product frame
     is the face toward -Y, +Z up), so Blender's OBJ default of Y-up is switched off."""
 
@@ -236,16 +258,7 @@ class MeshFiles:
         if not path.is_file():
             raise MeshError(f"{path} does not exist.")
         if bpy is None:
-            if ext == ".stl":
-                raise MeshError(f"{path.name}: STL is read by Blender's importer only; run "
-                                "with the bpy module (.venv-blender) or in Blender, or "
-                                "convert it to PLY/OBJ.")
-            try:
-                mesh = engine_read_mesh(path)
-            except (ValueError, IndexError, UnicodeError) as e:
-                raise MeshError(f"{path.name} is unreadable ({one_line(e)}); check the file "
-                                "or re-export it.") from None
-            obj = None
+            mesh, obj = engine_read_mesh(path), None  # names the file when it is damaged
         else:
             mesh, obj = self._blender_read(path, name or path.stem)
         if mesh.n_faces == 0:
@@ -407,12 +420,17 @@ def paint_face(obj, mesh: TriMesh, analysis, lay: dict) -> None:
 
 
 def save_blend(path: Path) -> Path:
+    """Save the scene as `path`, replacing an earlier file without leaving Blender's
+    `.blend1` backup of it beside (the case's folder holds this run's files only)."""
+    backup = path.with_name(path.name + "1")
+    path.unlink(missing_ok=True)
     with captured_output() as log:
         try:
             bpy.ops.wm.save_as_mainfile(filepath=str(path.resolve()), check_existing=False,
                                         compress=True)
         except RuntimeError as e:
             raise OSError(f"{path.name}: could not save ({_blender_reason(log, e)}).") from None
+    backup.unlink(missing_ok=True)
     return path
 
 
@@ -572,6 +590,36 @@ def _same_topology(a: TriMesh, b_faces: np.ndarray) -> bool:
     return a.faces.shape == b_faces.shape and np.array_equal(a.faces, b_faces)
 
 
+#: A skull this many times larger or smaller than the model's mean skull (bounding-box
+#: diagonal) is in another unit: the case fails. Beyond SIZE_WARN it gets a warning.
+SIZE_FAIL, SIZE_WARN = 4.0, 1.4
+
+
+def _diagonal(v: np.ndarray) -> float:
+    return float(np.linalg.norm(np.ptp(np.asarray(v).reshape(-1, 3), axis=0)))
+
+
+def check_skull_size(skull: TriMesh, model: HFGGRModel, units: str) -> list[str]:
+    """Compare the skull (mm) with the model's mean skull before reconstructing: a skull
+    SIZE_FAIL times too large or small raises MeshError naming the likely --units; one off
+    by more than SIZE_WARN returns a warning (a child, a fragment or the wrong unit)."""
+    ratio = _diagonal(skull.vertices) / _diagonal(model.skull_pca.mean)
+    if 1 / SIZE_WARN <= ratio <= SIZE_WARN:
+        return []
+    if 1 / SIZE_FAIL < ratio < SIZE_FAIL:
+        return [f"the skull is {ratio:.2g} times the size of the model's mean skull; check "
+                "--units (and that the skull is whole and adult)"]
+    file_mm = UNITS_TO_MM[units] / ratio  # one file unit, if the skull had the model's size
+    guess = min(UNITS_TO_MM, key=lambda u: abs(np.log(UNITS_TO_MM[u] / file_mm)))
+    if abs(np.log(UNITS_TO_MM[guess] / file_mm)) < np.log(2):
+        hint = f"pass --units {guess}"
+    else:
+        named = " (inches?)" if abs(np.log(25.4 / file_mm)) < np.log(2) else ""
+        hint = f"rescale it to mm, cm or m (one unit looks like {file_mm:.3g} mm{named})"
+    raise MeshError(f"The skull is {ratio:.3g} times the size of the model's mean skull when "
+                    f"read as {units}, so its file is in another unit: {hint}.")
+
+
 class Context:
     """What a batch's cases share in one process."""
 
@@ -580,7 +628,7 @@ class Context:
         self.out = Path(args.out)
         self.io = MeshFiles(args.units)
         self.models = Models()
-        self.cohort = None
+        self.progress: batch.Progress | None = None
 
 
 # ----------------------------------------------------------------- reconstruct one
@@ -593,7 +641,7 @@ def reconstruct_case(case: batch.Case, ctx: Context) -> dict:
     skull, skull_obj = ctx.io.read(case.inputs["skull"], f"{case.id}.skull")
     result: dict = {"skull": _mesh_info(skull, case.inputs["skull"]), "units": a.units,
                     "reader": ctx.io.reader, "model": model_info(case.inputs["model"])}
-    warnings: list[str] = []
+    warnings: list[str] = check_skull_size(skull, model, a.units)
     t0 = time.perf_counter()
     reg = None
     if a.register == "auto" and _same_topology(skull, model.skull_faces):
@@ -753,13 +801,24 @@ def evaluate_case(case: batch.Case, ctx: Context) -> dict:
 
 
 # ==================================================================== batch running
+RENDERS = ("overview", "shape_index", "regions", "uncertainty", "deviation", "similarity")
+
+
+def case_files(case_id: str) -> list[str]:
+    """The names of the files reconstruct and evaluate write in a case's folder."""
+    return [f"{case_id}.blend", f"{case_id}.blend1",
+            *(f"{case_id}_face{ext}" for ext in MESH_EXTS), *(f"{r}.png" for r in RENDERS)]
+
+
 def per_case(fn):
-    """A batch's work function from a one-case function: each case on its own, errors
+    """A batch's work function from a one-case function: each case on its own (its earlier
+    files and record removed first, so nothing stale stays beside the new ones), errors
     become the case's reason and the next case goes on."""
     def work(todo: list[batch.Case], emit, ctx: Context) -> None:
         for c in todo:  # one per case
             t0 = time.perf_counter()
             payload, tb = {}, None
+            batch.clear_case_outputs(ctx.out, c.id, case_files(c.id))
             try:
                 payload = fn(c, ctx)
                 status, reason = OK, ""
@@ -773,6 +832,60 @@ def per_case(fn):
     return work
 
 
+def existing_run(out: Path) -> dict | None:
+    """The run.json already in `out`, or None."""
+    try:
+        run = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return run if isinstance(run, dict) else None
+
+
+def run_differences(old: dict, command: str, params: dict, prov: dict) -> list[str]:
+    """How a run recorded in run.json differs from this one: command, parameters and the
+    software --resume compares ('iso 12 -> 14')."""
+    diff = [] if old.get("command") == command else [
+        f"command {old.get('command')} -> {command}"]
+    return (diff + batch.differences(old.get("parameters") or {}, params)
+            + batch.differences(old.get("provenance") or {}, prov))
+
+
+def check_existing_run(out: Path, command: str, params: dict, prov: dict,
+                       overwrite: bool) -> dict | None:
+    """The run already in `out` that this one joins (same command, parameters and
+    software: its cases stay in the report), or None. A run made otherwise refuses this
+    one before any work, unless `overwrite` (this run then replaces it in the report)."""
+    old = existing_run(out)
+    if old is None:
+        return None
+    diff = run_differences(old, command, params, prov)
+    if not diff:
+        return old
+    if overwrite:
+        if old.get("case_ids"):
+            print(f"note: {out} held a run made with other settings ({'; '.join(diff)}); "
+                  "this run replaces it in the report", flush=True)
+        return None
+    raise Refused(f"{out} holds a {old.get('command')} run made with other settings "
+                  f"({'; '.join(diff)}); pass --overwrite to replace it, choose a new -o, or "
+                  "run with the same settings (with --resume to skip finished cases).")
+
+
+def _joined_run(run: dict, old: dict | None, mine: set[str]) -> dict:
+    """run.json of this run joined to the earlier run it extends: every case id, the
+    models of both, and the refusals of cases this task did not plan."""
+    if old is None:
+        return run
+    run = dict(run, case_ids=batch.merged_ids(old.get("case_ids", []), run["case_ids"]))
+    run["refused"] = {k: v for k, v in (old.get("refused") or {}).items()
+                      if k not in mine} | run["refused"]
+    if "models" in run:
+        seen = {(m.get("path"), m.get("sha256")) for m in run["models"]}
+        run["models"] = [m for m in old.get("models", [])
+                         if (m.get("path"), m.get("sha256")) not in seen] + run["models"]
+    return run
+
+
 def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], params: dict,
               work, argv: list[str], run_extra: dict | None = None) -> tuple[int, dict]:
     """Plan, run (here, in --jobs workers, or one --shard) and report a batch; returns the
@@ -784,8 +897,12 @@ def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], p
     if args.shard:
         k, n = batch.parse_shard(args.shard)
         mine = batch.shard(cases, k, n)
+    sw = software()
+    prov = provenance(sw)
+    old = None if args.worker else check_existing_run(out, command, params, prov,
+                                                      args.overwrite)
     described = {c.id: batch.describe_inputs(c) for c in mine}
-    prints = {c.id: batch.fingerprint(described[c.id], params) for c in mine}
+    prints = {c.id: batch.fingerprint(described[c.id], params, prov) for c in mine}
     plan = batch.plan_cases(mine, out, prints, resume=args.resume, overwrite=args.overwrite)
     if plan.refused and not args.resume:  # (with --overwrite nothing is refused)
         raise Refused(f"{out} already holds results for {len(plan.refused)} of these "
@@ -793,13 +910,17 @@ def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], p
                       "--overwrite to redo them.")
     out.mkdir(parents=True, exist_ok=True)
     run = {"command": command, "argv": argv, "parameters": params,
-           "case_ids": [c.id for c in cases], "software": software(),
+           "case_ids": [c.id for c in cases], "software": sw, "provenance": prov,
            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
            "refused": {c.id: why for c, why in plan.refused}} | (run_extra or {})
     if not args.worker:
+        run = _joined_run(run, old, {c.id for c in mine})
+        added = len(run["case_ids"]) - len(old["case_ids"]) if old else 0
+        if old and added and old["case_ids"]:
+            print(f"{out} already holds a run with the same settings: its "
+                  f"{len(old['case_ids'])} case(s) stay in the report, {added} added",
+                  flush=True)
         R.write_json(out / "run.json", run)
-    for c, why in plan.refused:
-        print(f"error: {c.id}: {why}", file=sys.stderr)
 
     if args.jobs > 1 and not args.worker and not args.shard:
         n = min(args.jobs, len(cases))
@@ -817,37 +938,48 @@ def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], p
             print(f"{len(plan.skip)} case(s) already finished with the same inputs and "
                   "parameters: skipped (--resume)", flush=True)
         label = f"task {args.shard}" if args.shard else ""
-        prog = batch.Progress(len(plan.todo), label=label)
         ctx = Context(args)
+        ctx.progress = prog = batch.Progress(len(plan.todo), label=label)
 
-        def emit(case, status, reason, payload, seconds, tb=None):
+        def emit(case, status, reason, payload, seconds, tb=None, *, quiet=False,
+                 done=None):
             rec = {"id": case.id, "command": command, "status": status, "reason": reason,
                    "seconds": seconds, "finished": time.time(), "host": socket.gethostname(),
                    "pid": os.getpid(), "shard": args.shard, "inputs": described[case.id],
-                   "fingerprint": prints[case.id], "parameters": params,
+                   "fingerprint": prints[case.id], "parameters": params, "software": sw,
                    "synthetic_input": sniff_synthetic(case.inputs.values()),
                    "extra": case.extra, **(payload or {})}
             if tb:
                 rec["traceback"] = tb
             batch.write_json_atomic(batch.record_path(out, case.id), R.jsonable(rec))
-            note = "" if status == OK else f"- {reason}"
-            prog.line(case.id, status, seconds, note)
+            if not quiet:
+                prog.line(case.id, status, seconds, case_note(rec), done=done)
 
         work(plan.todo, emit, ctx)
 
     if args.worker or args.shard:
         recs = {r["id"]: r for r in batch.read_records([out])}
-        bad = [c.id for c in mine if recs.get(c.id, {}).get("status") != OK]
+        refused = {c.id: why for c, why in plan.refused}
+        bad = [c.id for c in mine if c.id in refused or recs.get(c.id, {}).get("status") != OK]
         if args.shard and not args.worker:
             print(f"task {args.shard} done; when every task has finished run: "
                   f"cfr.py merge {out}")
             for i in bad:
-                print(f"error: {i}: {recs.get(i, {}).get('reason', 'no result')}",
-                      file=sys.stderr)
+                why = refused.get(i) or recs.get(i, {}).get("reason", "no result")
+                print(f"error: {i}: {why}", file=sys.stderr)
         return (1 if bad else 0), {"command": command, "shard": args.shard,
                                    "cases": [recs[c.id] for c in mine if c.id in recs]}
     rep = build_report([out], out)
     return exit_code(rep), rep
+
+
+def case_note(rec: dict) -> str:
+    """What a progress line says after the time: the reason of a failure, the warnings."""
+    note = "" if rec["status"] == OK else f"- {rec['reason']}"
+    warns = rec.get("warnings") or []
+    if warns:
+        note += f"{' ' if note else ''}- warning: {'; '.join(warns)}"
+    return note
 
 
 def exit_code(rep: dict) -> int:
@@ -886,6 +1018,11 @@ def summarise_faces(ok: list[dict], plots: Path, what: str) -> tuple[dict, list]
     summary = {"columns": R.column_stats(rows, keys)}
     if not rows:
         return summary, made
+    sims = similarities(ok)
+    if sims:
+        summary["similarity_by_region"] = {
+            "mean": region_means(list(sims.values())),
+            "abs_r_with_global": region_global_correlation(list(sims.values()))}
     if "global_similarity" in keys:
         made.append((R.chart(plots / "similarity_per_case.png", "Global similarity per case",
                              ids, [R.Series("global", _num_col(rows, "global_similarity"),
@@ -933,6 +1070,16 @@ def summarise_faces(ok: list[dict], plots: Path, what: str) -> tuple[dict, list]
     return summary, made
 
 
+def similarities(ok: list[dict]) -> dict[str, Similarity]:
+    """case id -> its Similarity, for the finished cases that were evaluated."""
+    out = {}
+    for r in ok:  # one per case
+        s = r.get("result", {}).get("evaluation", {}).get("similarity")
+        if s:
+            out[r["id"]] = Similarity(s["global"], s["local"], s["counts"], s["reasons"])
+    return out
+
+
 def summarise_evaluate(ok: list[dict], plots: Path, run: dict) -> tuple[dict, list]:
     summary, made = summarise_faces(ok, plots, "reconstruction")
     rpath = run.get("ratings")
@@ -942,11 +1089,7 @@ def summarise_evaluate(ok: list[dict], plots: Path, run: dict) -> tuple[dict, li
         except (OSError, ValueError) as e:
             summary["ratings"] = {"error": one_line(e)}
             return summary, made
-        sims = {}
-        for r in ok:  # one per case
-            s = r["result"]["evaluation"]["similarity"]
-            sims[r["id"]] = Similarity(s["global"], s["local"], s["counts"], s["reasons"])
-        agree = ratings_agreement(ratings, sims)
+        agree = ratings_agreement(ratings, similarities(ok))
         summary["ratings"] = agree | {"file": str(rpath)}
         cases = sorted(agree["cases"])
         made.append((R.chart(plots / "ratings_agreement.png",
@@ -1034,17 +1177,52 @@ def legends(plots: Path, run: dict) -> list[tuple[Path, str]]:
     ]
 
 
+def _groups(items: list[tuple[str, object]]) -> list[tuple[list[str], object]]:
+    """(labels, value) for each distinct value (JSON-wise) of (label, value) items, in
+    order of first appearance."""
+    out: list[tuple[list[str], object]] = []
+    for label, value in items:  # one per folder or case
+        hit = next((g for g in out if batch.same_json(g[1], value)), None)
+        if hit is None:
+            out.append(([label], value))
+        else:
+            hit[0].append(label)
+    return out
+
+
+def _named(labels: list[str], noun: str) -> str:
+    shown = ", ".join(labels[:3]) + (f" and {len(labels) - 3} more" if len(labels) > 3 else "")
+    return f"{len(labels)} {noun}{'s' if len(labels) != 1 else ''} ({shown})"
+
+
+def spread_warnings(runs: list[tuple[Path, dict]], records: list[dict]) -> list[str]:
+    """Sentences for a report whose folders (or, within them, case records) were made with
+    different parameters or software versions (engine, git commit): their numbers may not
+    compare."""
+    notes = []
+    for what, of_run, of_record in (
+            ("parameters", lambda r: r.get("parameters"), lambda c: c.get("parameters")),
+            ("software", lambda r: r.get("provenance") or provenance(r.get("software") or {}),
+             lambda c: provenance(c["software"]) if c.get("software") else None)):
+        for noun, items in (("folder", [(str(d), of_run(r)) for d, r in runs]),
+                            ("case", [(c["id"], of_record(c)) for c in records])):
+            groups = _groups([(k, v) for k, v in items if v is not None])
+            for labels, value in groups[1:]:  # usually none
+                diff = batch.differences(groups[0][1] or {}, value or {}, " vs ")
+                notes.append(f"{what} differ between {_named(groups[0][0], noun)} and "
+                             f"{_named(labels, noun)}: {'; '.join(diff)}")
+            if len(groups) > 1:
+                break  # the folders differ: their cases say the same again
+    return notes
+
+
 def build_report(dirs: list[Path], dest: Path) -> dict:
     """report.json, cases.csv, plots/*.png and report.html in `dest` from the case records
     and run.json of `dirs`; cases listed in run.json without a record are 'missing'."""
     dirs = [Path(d) for d in dirs]
     records = batch.read_records(dirs)
-    runs = []
-    for d in dirs:  # a few folders
-        try:
-            runs.append(json.loads((d / "run.json").read_text()))
-        except (OSError, ValueError):
-            continue
+    runs_by_dir = [existing_run(d) for d in dirs]
+    runs = [r for r in runs_by_dir if r]
     if not runs and not records:
         raise ValueError(f"{', '.join(map(str, dirs))}: no run.json and no case records; "
                          "is it an output folder of cfr.py?")
@@ -1076,9 +1254,12 @@ def build_report(dirs: list[Path], dest: Path) -> dict:
     rows = []
     for c in cases:
         row = {"id": c["id"], "status": c["status"], "reason": c.get("reason", ""),
+               "warnings": "; ".join(c.get("warnings") or []),
                "seconds": c.get("seconds")} | c.get("row", {})
         rows.append(row)
     R.write_csv(dest / "cases.csv", rows)
+    notes = spread_warnings([(d, r) for d, r in zip(dirs, runs_by_dir, strict=True) if r],
+                            [c for c in cases if c["id"] in by_id])
 
     def out_link(c, key):
         p = c.get("outputs", {}).get(key)
@@ -1089,9 +1270,10 @@ def build_report(dirs: list[Path], dest: Path) -> dict:
         "command": command, "generated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "synthetic": synthetic, "folders": [str(d) for d in dirs],
         "n_cases": len(cases), "n_ok": len(ok), "n_failed": len(failed), "failed": failed,
-        "run": run, "software_report": software(), "summary": summary,
+        "warnings": notes, "run": run, "software_report": software(), "summary": summary,
         "plots": [_rel(p, dest) for p, _ in made],
-        "cases": [{k: v for k, v in c.items() if k != "_dir"} for c in cases],
+        "cases": [{k: v for k, v in c.items() if k != "_dir"} | (
+            {"folder": c["_dir"]} if c.get("_dir") else {}) for c in cases],
     }
     R.write_json(dest / "report.json", rep)
     write_report_html(dest, rep, cases, rows, made, lambda: legends(plots, run), out_link)
@@ -1125,10 +1307,24 @@ def write_report_html(dest: Path, rep: dict, cases: list[dict], rows: list[dict]
                  "per case).</p>")]
     if rep["failed"]:
         sections.append(("Cases that did not finish", R.html_table(rep["failed"])))
+    warned = [{"id": c["id"], "warning": w} for c in cases for w in c.get("warnings") or []]
+    if rep["warnings"] or warned:
+        sections.append(("Warnings", "".join(f"<p class='bad'>{R.html.escape(n)}</p>"
+                                             for n in rep["warnings"])
+                         + (R.html_table(warned) if warned else "")))
     cols = rep["summary"].get("columns")
     if cols:
         sections.append(("Statistics over the finished cases", R.html_table(
             [{"measure": k} | v for k, v in cols.items()])))
+    byreg = rep["summary"].get("similarity_by_region")
+    if byreg:
+        sections.append(("Similarity by region (evaluation paper, Tables 3 and 4)",
+                         R.html_table([{"region": g, "mean similarity": byreg["mean"].get(g),
+                                        "|r| with global": byreg["abs_r_with_global"].get(g)}
+                                       for g in ("global", *REGIONS)])
+                         + "<p>Mean over the finished cases (Table 4), and the absolute "
+                         "correlation across cases between each region's similarity and the "
+                         "global one (Table 3; needs at least 3 cases).</p>"))
     if "methods" in rep["summary"]:
         sections.append(("Methods (leave-one-out)", R.html_table(
             [{"method": m} | v for m, v in rep["summary"]["methods"].items()])))
@@ -1161,7 +1357,7 @@ def write_report_html(dest: Path, rep: dict, cases: list[dict], rows: list[dict]
     extra: list[str] = []
     for r in rows:  # the union of the cases' columns
         extra += [k for k in r if k not in extra and k not in ("id", "status", "reason",
-                                                               "seconds")]
+                                                               "warnings", "seconds")]
     table_cols = ["id", "status", "seconds", *extra[:14], "reason"]
     sections.append(("Cases", R.html_table(
         links, table_cols, links={"id": "_record", "status": "_blend"})
@@ -1279,7 +1475,10 @@ def cmd_evaluate(args) -> tuple[int, dict]:
 
 def load_cohort(folder: str | Path, units: str, exclude=()):
     """A cohort folder in mm, without the subjects `exclude`."""
-    cohort = read_cohort(folder)
+    try:
+        cohort = read_cohort(folder)
+    except MeshError as e:
+        raise MeshError(_stl_hint(folder, one_line(e))) from None
     f = UNITS_TO_MM[units]
     if f != 1.0:
         cohort = replace(cohort, skulls=cohort.skulls * f, faces=cohort.faces * f)
@@ -1289,6 +1488,23 @@ def load_cohort(folder: str | Path, units: str, exclude=()):
     if exclude:
         cohort = cohort.subset(np.array([i not in set(exclude) for i in cohort.ids]))
     return cohort
+
+
+def _stl_hint(folder: str | Path, message: str) -> str:
+    """A cohort's topology error, with why STL files can disagree when the cohort has
+    any (they are welded where corners coincide, see cohort_io)."""
+    if "topology" not in message:
+        return message
+    try:
+        rows = _read_csv_rows(Path(folder) / "cohort.csv", ())
+    except (OSError, ValueError):
+        return message
+    if not any(str(r.get(k, "")).lower().endswith(".stl") for r in rows for k in
+               ("skull", "face")):
+        return message
+    return (message.rstrip(".") + "; STL files hold no shared vertices, so each is welded "
+            "where corners coincide exactly and must be exported from the same template "
+            "mesh with its triangles in the same order.")
 
 
 def cohort_checksum(folder: str | Path) -> dict:
@@ -1347,40 +1563,42 @@ def crossval_cases(args) -> list[batch.Case]:
                                  "face": str(folder / r["face"])}) for r in rows]
 
 
-def crossval_work(todo: list[batch.Case], emit, ctx: Context) -> None:
-    """Leave-one-out folds through validation.leave_one_out, `--chunk` subjects per call
-    (each call samples every face's geodesic grid once, so larger chunks cost less; a
-    record is written when its chunk ends). A chunk that fails is retried one subject at a
-    time, so only the folds that fail are lost."""
+def crossval_work(todo: list[batch.Case], emit, ctx: Context, cohort=None) -> None:
+    """Leave-one-out folds of `cohort` (read by cmd_crossval) through
+    validation.leave_one_out, `--chunk` subjects per call (each call samples every face's
+    geodesic grid once, so larger chunks cost less; a record is written when its chunk
+    ends). Each fold prints its progress line as it ends. A chunk that fails is retried
+    one subject at a time, so only the folds that fail are lost."""
     a = ctx.args
     if not todo:
-        return
-    t0 = time.perf_counter()
-    try:
-        cohort = load_cohort(a.cohort, a.units)
-    except USER_ERRORS as e:
-        for c in todo:
-            emit(c, FAILED, f"cohort: {one_line(e)}", {}, 0.0)
         return
     data = TrainingData.from_cohort(cohort)
     index = {s: k for k, s in enumerate(cohort.ids)}
     methods = tuple(a.methods.split(","))
     size = a.chunk if a.chunk > 0 else len(todo)
-    print(f"cohort read in {time.perf_counter() - t0:.1f} s; {len(todo)} folds", flush=True)
-
-    def fold_done(message: str) -> None:  # live progress inside a chunk
-        text = message.split("] ", 1)[-1]
-        print(f"  left out {text} ({batch.format_duration(time.perf_counter() - t0)} in)",
-              flush=True)
+    prog = ctx.progress
+    emitted = 0  # records written so far: the count a fold line continues from
+    print(f"{len(todo)} folds of {len(cohort)} subjects"
+          f"{f' in chunks of {size}' if size < len(todo) else ''}", flush=True)
 
     def run(chunk: list[batch.Case]) -> None:
+        nonlocal emitted
         t1 = time.perf_counter()
+        clock = {"last": t1, "k": 0}
+
+        def fold_done(message: str) -> None:  # "[k/n] id: mean error mm: ..." per fold
+            now = time.perf_counter()
+            clock["k"] += 1
+            sid, _, rest = message.split("] ", 1)[-1].partition(": ")
+            prog.line(sid, "fold done", now - clock["last"], f"- {rest}",
+                      done=emitted + clock["k"])
+            clock["last"] = now
+
         try:
             results = leave_one_out(data, subjects=np.array([index[c.id] for c in chunk]),
                                     methods=methods, regions=np.asarray(cohort.regions),
                                     region_names=tuple(REGION_NAMES), n_paths=a.paths,
-                                    n_steps=a.steps, seed=a.seed,
-                                    progress=fold_done)
+                                    n_steps=a.steps, seed=a.seed, progress=fold_done)
         except Exception as e:  # one bad fold must not stop the others
             if len(chunk) > 1:
                 print(f"  a fold failed ({type(e).__name__}); retrying these {len(chunk)} "
@@ -1392,7 +1610,8 @@ def crossval_work(todo: list[batch.Case], emit, ctx: Context) -> None:
             why = one_line(e) if user else (f"internal error ({type(e).__name__}: "
                                              f"{one_line(e)}); please report it")
             emit(chunk[0], FAILED, why, {}, time.perf_counter() - t1,
-                 None if user else traceback.format_exc())
+                 None if user else traceback.format_exc(), done=emitted + 1)
+            emitted += 1
             return
         per = (time.perf_counter() - t1) / len(chunk)
         for c in chunk:  # one record per held-out subject
@@ -1401,7 +1620,8 @@ def crossval_work(todo: list[batch.Case], emit, ctx: Context) -> None:
             for m, d in mine.items():
                 row |= {f"{m}_mean_mm": d["mean_mm"], f"{m}_p95_mm": d["p95_mm"],
                         f"{m}_max_mm": d["max_mm"], f"{m}_within_2_5mm": d["within_2_5mm"]}
-            emit(c, OK, "", {"result": {"methods": mine}, "row": row}, per)
+            emit(c, OK, "", {"result": {"methods": mine}, "row": row}, per, quiet=True)
+        emitted += len(chunk)
 
     for start in range(0, len(todo), size):  # chunks of folds
         run(todo[start:start + size])
@@ -1413,10 +1633,16 @@ def cmd_crossval(args) -> tuple[int, dict]:
         raise ValueError(f"--methods: unknown {', '.join(bad)}; choose from "
                          f"{', '.join(METHODS)}.")
     cases = crossval_cases(args)
+    t0 = time.perf_counter()
+    # read before any work: every fold trains on the whole cohort, so a damaged file
+    # refuses the run (naming it) rather than changing what each fold trains on
+    cohort = load_cohort(args.cohort, args.units)
+    print(f"cohort {args.cohort} read in {time.perf_counter() - t0:.1f} s", flush=True)
     info = cohort_checksum(args.cohort)
     params = _params(args, ("units", "methods", "paths", "steps", "seed")) | {
         "cohort_sha256": info["sha256"]}
-    return run_batch(args, "crossval", cases, params, crossval_work, args.argv,
+    return run_batch(args, "crossval", cases, params,
+                     functools.partial(crossval_work, cohort=cohort), args.argv,
                      {"cohort": info})
 
 
@@ -1764,11 +1990,18 @@ def print_summary(rep: dict, dest: Path) -> None:
     for m, s in rep["summary"].get("methods", {}).items():
         print(f"  {m}: mean error {s['mean_mm']:.2f} mm, max {s['max_mm']:.2f} mm, within "
               f"2.5 mm {100 * s['within_2_5mm']:.0f} %")
+    warned = sum(1 for c in rep["cases"] if c.get("warnings"))
+    if warned:
+        print(f"  {warned} case(s) with warnings: see the progress lines, cases.csv or the "
+              "report")
     print(f"  report: {dest / 'report.html'}")
     print(f"  numbers: {dest / 'report.json'}, {dest / 'cases.csv'}")
     first = next((c for c in rep["cases"] if c.get("outputs", {}).get("blend")), None)
-    if first:
-        print(f"  .blend (first case): {dest / first['outputs']['blend']}")
+    if first:  # outputs are relative to the folder the case's record is in
+        print(f"  .blend (first case): "
+              f"{Path(first.get('folder') or dest) / first['outputs']['blend']}")
+    for note in rep.get("warnings", []):
+        print(f"warning: {note}", file=sys.stderr)
 
 
 def main(argv: list[str]) -> int:

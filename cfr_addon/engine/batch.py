@@ -96,12 +96,66 @@ def describe_inputs(case: Case) -> dict[str, dict]:
     return out
 
 
-def fingerprint(inputs: dict[str, dict], parameters: dict) -> str:
-    """One hash of the input checksums and the parameters that change a case's result:
-    a finished case with the same fingerprint need not be run again."""
+def fingerprint(inputs: dict[str, dict], parameters: dict,
+                software: dict | None = None) -> str:
+    """One hash of the input checksums, the parameters and the software (engine version,
+    git commit) that shape a case's result: a finished case with the same fingerprint need
+    not be run again."""
     key = {"inputs": {k: v.get("sha256") for k, v in sorted(inputs.items())},
            "parameters": parameters}
+    if software is not None:
+        key["software"] = software
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def same_json(a, b) -> bool:
+    """Whether two values are equal once written as JSON (tuples and lists alike, as a
+    value read back from run.json compares with one in memory)."""
+    def norm(x):
+        return json.loads(json.dumps(x, sort_keys=True, default=str))
+    return norm(a) == norm(b)
+
+
+def _shown(v) -> str:
+    """A value in a sentence: git commits cut to 12 digits, strings without quotes."""
+    if isinstance(v, str):
+        return v[:12] if re.fullmatch(r"[0-9a-f]{40}", v) else v
+    return json.dumps(v, default=str)
+
+
+def differences(old: dict, new: dict, sep: str = " -> ") -> list[str]:
+    """'key old -> new' for every key whose value differs (JSON-wise) between two dicts."""
+    keys = sorted(set(old) | set(new))
+    return [f"{k} {_shown(old.get(k))}{sep}{_shown(new.get(k))}" for k in keys
+            if not same_json(old.get(k), new.get(k))]
+
+
+def merged_ids(old: Sequence[str], new: Sequence[str]) -> list[str]:
+    """The ids of `old` then those of `new` that are not in it (order kept)."""
+    seen = set(old)
+    return [*old, *[i for i in new if i not in seen]]
+
+
+def clear_case_outputs(out_dir: str | Path, case_id: str, names: Sequence[str]) -> list[Path]:
+    """Before a case is run again: remove its record, the files its previous record lists
+    as outputs and the files `names` (what the product writes there) from
+    `out_dir/<case_id>/`, then that folder if it is empty. Nothing outside the case's
+    folder and nothing else in it is touched. Returns the files removed."""
+    out_dir = Path(out_dir)
+    folder = (out_dir / case_id).resolve()
+    rec = read_record(record_path(out_dir, case_id)) or {}
+    listed = [out_dir / p for p in (rec.get("outputs") or {}).values() if isinstance(p, str)]
+    gone = []
+    for p in [*listed, *(folder / n for n in names)]:  # a dozen files
+        p = Path(p).resolve()
+        if p.parent == folder and p.is_file():
+            p.unlink()
+            gone.append(p)
+    record_path(out_dir, case_id).unlink(missing_ok=True)
+    with_contents = folder.is_dir() and any(folder.iterdir())
+    if folder.is_dir() and not with_contents:
+        folder.rmdir()
+    return gone
 
 
 # ==================================================================== records
@@ -214,8 +268,11 @@ class Progress:
         self.clock = clock
         self.t0 = clock()
 
-    def line(self, case_id: str, status: str, seconds: float, note: str = "") -> str:
-        self.done += 1
+    def line(self, case_id: str, status: str, seconds: float, note: str = "",
+             done: int | None = None) -> str:
+        """Print the line of a finished case (the next one, or number `done` of the total
+        when the caller counts, e.g. folds that finish inside one call)."""
+        self.done = self.done + 1 if done is None else int(done)
         el = self.clock() - self.t0
         eta = eta_seconds(el, self.done, self.total)
         tag = f"[{self.done}/{self.total}{' ' + self.label if self.label else ''}]"
