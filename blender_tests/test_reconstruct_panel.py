@@ -5,6 +5,7 @@ frame, and its custom properties; the skull is untouched; bad models and folders
 refused with their message; Train writes a loadable model and never overwrites unasked."""
 
 import json
+import re
 
 import bpy
 import numpy as np
@@ -387,6 +388,56 @@ def test_train_reports_a_broken_cohort_and_writes_no_file(fresh_scene, tmp_path)
     with pytest.raises(RuntimeError, match=r"lacks the column\(s\)"):
         bpy.ops.cfr.train_model()
     assert not (tmp_path / "m.npz").exists() and s.model_path == ""
+
+
+def _train_setup(fresh_scene, trained, tmp_path):
+    folder = tmp_path / "cohort"
+    write_cohort(trained[0].subset(range(6)), folder)
+    s = fresh_scene.cfr
+    s.cohort_folder, s.train_output = str(folder), str(tmp_path / "m.npz")
+    reports = []
+    op = type("Op", (), {"report": lambda self, level, text: reports.append(text)})()
+    return op, reports, tmp_path / "m.npz"
+
+
+def test_train_shows_its_progress_in_the_status_bar(fresh_scene, trained, tmp_path):
+    op, reports, out = _train_setup(fresh_scene, trained, tmp_path)
+    messages = list(R.CFR_OT_train_model.steps(op, bpy.context))
+    pattern = r"Training on 6 subjects \(SYNTHETIC\): (.+), (\d+)% done \(\d+ s\)$"
+    shown = [m for m in messages if re.match(pattern, m)]
+    assert any("geodesic grid of face" in m for m in shown)
+    assert any("cross-validation, fold" in m for m in shown)
+    shares = [int(re.match(pattern, m)[2]) for m in shown]
+    assert shares == sorted(shares) and 0 <= shares[0] and shares[-1] <= 100
+    assert out.is_file() and "m.npz: 6 subjects" in reports[-1]
+
+
+def test_esc_stops_the_training_itself_and_writes_nothing(fresh_scene, trained, tmp_path,
+                                                          monkeypatch):
+    import threading
+
+    op, reports, out = _train_setup(fresh_scene, trained, tmp_path)
+    outcome = []
+
+    def spy(data, **kw):
+        try:
+            model = train(data, **kw)
+        except R.WorkerStopped:
+            outcome.append("stopped")
+            raise
+        outcome.append("finished")
+        return model
+
+    monkeypatch.setattr(R, "train", spy)
+    steps = R.CFR_OT_train_model.steps(op, bpy.context)
+    for message in steps:
+        if "% done" in message:
+            break
+    steps.close()  # Esc
+    for th in threading.enumerate():
+        if th.name == "cfr-worker":
+            th.join(60.0)
+    assert outcome == ["stopped"] and not out.exists() and reports == []
 
 
 # ------------------------------------------------------------------ worker, panels

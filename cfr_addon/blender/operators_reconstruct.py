@@ -9,8 +9,10 @@ directly; any other skull is first registered to the template (10-30 s).
 
 The long engine calls (registration, training) are single calls, so they run in a worker
 thread while the operator's steps keep the status bar ticking (`in_worker`); the thread
-touches no Blender data. Esc stops waiting: nothing is written, and the call already
-started finishes in the background and is thrown away (the demo model is kept).
+touches no Blender data. Training reports its progress (share done and the current step),
+which the status bar shows. Esc stops waiting: nothing is written. Training stops at its
+next progress report; a registration finishes in the background and is thrown away, and
+so does the demo model's training (the demo model is kept).
 """
 
 from __future__ import annotations
@@ -30,7 +32,14 @@ import numpy as np
 
 from ..engine.cohort import SYNTHETIC_NOTE, demo_cohort, read_cohort
 from ..engine.mesh import MeshError, TriMesh
-from ..engine.model import SOFTWARE_VERSION, HFGGRModel, ModelError, TrainingData, train
+from ..engine.model import (
+    SOFTWARE_VERSION,
+    HFGGRModel,
+    ModelError,
+    Progress,
+    TrainingData,
+    train,
+)
 from ..engine.reconstruct import reconstruct_skull
 from ..engine.registration import procrustes
 from . import convert, faces, layers
@@ -51,10 +60,41 @@ _POLL_S = 0.02
 
 
 # ====================================================================== long calls
-def in_worker(fn: Callable[[], T], message: str) -> Generator[str, None, T]:
+class WorkerStopped(Exception):
+    """Raised inside a worker's engine call by its progress callback once stopped."""
+
+
+class WorkerProgress:
+    """An engine progress callback (engine.model.Progress) for a call in a worker thread:
+    it keeps the latest (fraction, what) for the status bar, and after stop() its next
+    call raises WorkerStopped, which ends the engine call early."""
+
+    def __init__(self) -> None:
+        self.fraction: float | None = None
+        self.what = ""
+        self._stopped = False
+
+    def __call__(self, fraction: float, what: str) -> None:
+        if self._stopped:
+            raise WorkerStopped("cancelled")
+        self.fraction, self.what = float(fraction), str(what)
+
+    def stop(self) -> None:
+        self._stopped = True
+
+    def text(self, message: str, seconds: float) -> str:
+        """The status line: message, then the current step and share done, then seconds."""
+        if self.fraction is None:
+            return f"{message} ({seconds:.0f} s)"
+        return f"{message}: {self.what}, {100 * self.fraction:.0f}% done ({seconds:.0f} s)"
+
+
+def in_worker(fn: Callable[[], T], message: str, progress: WorkerProgress | None = None,
+              stop_on_cancel: bool = True) -> Generator[str, None, T]:
     """Run fn() (pure engine code, no bpy) in a daemon thread; yield `message` with the
-    elapsed seconds until it ends, then return its result or raise its exception. Use as
-    `x = yield from in_worker(...)` inside an operator's steps()."""
+    elapsed seconds (and `progress`, which fn reports into) until it ends, then return its
+    result or raise its exception. Closing the generator (Esc) stops `progress` when
+    stop_on_cancel. Use as `x = yield from in_worker(...)` inside an operator's steps()."""
     box: dict = {}
 
     def work() -> None:
@@ -66,11 +106,18 @@ def in_worker(fn: Callable[[], T], message: str) -> Generator[str, None, T]:
     th = threading.Thread(target=work, name="cfr-worker", daemon=True)
     t0 = time.perf_counter()
     th.start()
-    yield message
-    while th.is_alive():
-        th.join(_POLL_S)
-        if th.is_alive():
-            yield f"{message} ({time.perf_counter() - t0:.0f} s)"
+    try:
+        yield message
+        while th.is_alive():
+            th.join(_POLL_S)
+            if th.is_alive():
+                seconds = time.perf_counter() - t0
+                yield (progress.text(message, seconds) if progress is not None
+                       else f"{message} ({seconds:.0f} s)")
+    except GeneratorExit:
+        if progress is not None and stop_on_cancel:
+            progress.stop()
+        raise
     if "error" in box:
         raise box["error"]
     return box["value"]
@@ -116,11 +163,11 @@ def demo_model_ready() -> bool:
     return key in _DEMO or _demo_path(key, create=False).is_file()
 
 
-def demo_model(path: Path | None = None) -> HFGGRModel:
+def demo_model(path: Path | None = None, progress: Progress | None = None) -> HFGGRModel:
     """The demo model: from memory, else the cached file `path` (default: _demo_path), else
-    trained now on the demo cohort (~20 s for 40 subjects) and cached there. Blocks while
-    training. Thread-safe when `path` is given: finding the default asks bpy, so a worker
-    thread gets the path resolved on the main thread."""
+    trained now on the demo cohort (~20 s for 40 subjects, reporting to `progress`) and
+    cached there. Blocks while training. Thread-safe when `path` is given: finding the
+    default asks bpy, so a worker thread gets the path resolved on the main thread."""
     key = _demo_key()
     with _DEMO_LOCK:
         if key in _DEMO:
@@ -137,7 +184,7 @@ def demo_model(path: Path | None = None) -> HFGGRModel:
         if model is None:
             n, seed, res = key
             cohort = demo_cohort(n, seed=seed, resolution=res)
-            model = train(TrainingData.from_cohort(cohort))
+            model = train(TrainingData.from_cohort(cohort), progress=progress)
             model = replace(model, meta=model.meta | {"cohort": _demo_info(key)})
             try:
                 save_atomic(model, path)
@@ -425,9 +472,11 @@ class CFR_OT_reconstruct(StepsMixin, bpy.types.Operator):
                 model = demo_model()
             else:
                 path = _demo_path(_demo_key())  # bpy: on the main thread, not in the worker
+                prog = WorkerProgress()  # Esc: it trains on, and is kept for the next run
                 model = yield from in_worker(
-                    lambda: demo_model(path), "Training the demo model on the SYNTHETIC "
-                                              "demo cohort (first use only, about 20 s)")
+                    lambda: demo_model(path, prog), "Training the demo model on the "
+                    "SYNTHETIC demo cohort (first use only, about 20 s)", prog,
+                    stop_on_cancel=False)
         else:
             path = model_file(s.model_path)
             label = str(path)
@@ -489,8 +538,9 @@ class CFR_OT_train_model(StepsMixin, bpy.types.Operator):
                                       f"Reading the cohort in {folder.name}")
         data = TrainingData.from_cohort(cohort)
         syn = " (SYNTHETIC)" if cohort.synthetic else ""
-        model = yield from in_worker(lambda: train(data),
-                                     f"Training on {len(cohort)} subjects{syn}")
+        prog = WorkerProgress()  # Esc stops the training at its next report
+        model = yield from in_worker(lambda: train(data, progress=prog),
+                                     f"Training on {len(cohort)} subjects{syn}", prog)
         model = replace(model, meta=model.meta | {"cohort": {
             "folder": str(folder), "synthetic": bool(cohort.synthetic),
             "note": SYNTHETIC_NOTE if cohort.synthetic else ""}})
