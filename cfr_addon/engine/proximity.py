@@ -15,49 +15,70 @@ from scipy.spatial import cKDTree
 
 from .mesh import SurfacePoints, TriMesh
 
+#: query points per block: the block's candidate pairs (~30 each) stay in cache
+_BLOCK = 4096
+
 
 def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
                          ) -> np.ndarray:
     """Barycentric coordinates (N, 3) of the closest point on triangle (a, b, c) to p,
-    all (N, 3) arrays (Ericson, Real-Time Collision Detection, 5.1.5, vectorised)."""
-    ab, ac = b - a, c - a
-    ap, bp, cp = p - a, p - b, p - c
-    d1 = np.einsum("nc,nc->n", ab, ap)
-    d2 = np.einsum("nc,nc->n", ac, ap)
-    d3 = np.einsum("nc,nc->n", ab, bp)
-    d4 = np.einsum("nc,nc->n", ac, bp)
-    d5 = np.einsum("nc,nc->n", ab, cp)
-    d6 = np.einsum("nc,nc->n", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    n = len(p)
-    out = np.empty((n, 3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        den = va + vb + vc
-        v, w = vb / den, vc / den
-        out[:] = np.stack([1 - v - w, v, w], axis=1)  # inside the face
-        # regions in reverse order of Ericson's tests, so earlier tests win
-        m = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        out[m] = np.stack([np.zeros(m.sum()), 1 - t[m], t[m]], axis=1)
-        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        t = d2 / (d2 - d6)
-        out[m] = np.stack([1 - t[m], np.zeros(m.sum()), t[m]], axis=1)
-        m = (d6 >= 0) & (d5 <= d6)
-        out[m] = [0.0, 0.0, 1.0]
-        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        t = d1 / (d1 - d3)
-        out[m] = np.stack([1 - t[m], t[m], np.zeros(m.sum())], axis=1)
-        m = (d3 >= 0) & (d4 <= d3)
-        out[m] = [0.0, 1.0, 0.0]
-        m = (d1 <= 0) & (d2 <= 0)
-        out[m] = [1.0, 0.0, 0.0]
-    bad = ~np.isfinite(out).all(axis=1)  # zero-area triangle: nearest corner
-    if bad.any():
-        dist = np.stack([np.linalg.norm(p[bad] - x[bad], axis=1) for x in (a, b, c)], axis=1)
-        out[bad] = np.eye(3)[np.argmin(dist, axis=1)]
-    return out
+    all (N, 3) arrays."""
+    return _closest_on_triangles(p, a, b, c)[0]
+
+
+def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.einsum("nc,nc->n", x, y)
+
+
+def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric coordinates (N, 3) of the closest points and their squared distances
+    (N,) (for ranking candidates; subject to rounding when p is far off a small triangle).
+
+    The foot of p on the triangle's plane when it lies inside the triangle, else the
+    nearest of the closest points on the three edges. Every quantity is a dot product of
+    ab, ac and ap, so it costs six of them per pair; zero-area and sliver triangles fall to
+    their edges (half the time of Ericson's region tests, which also misjudge slivers)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d00, d01, d11 = _dot(ab, ab), _dot(ab, ac), _dot(ac, ac)
+    d20, d21, dpp = _dot(ap, ab), _dot(ap, ac), _dot(ap, ap)
+    den = d00 * d11 - d01 * d01
+    flat = den > 1e-12 * d00 * d11  # a proper triangle (not a sliver)
+    safe = np.where(flat, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / safe
+    w = (d00 * d21 - d01 * d20) / safe
+    inside = flat & (v >= 0) & (w >= 0) & (v + w <= 1)
+
+    def along(num: np.ndarray, length2: np.ndarray) -> np.ndarray:
+        return np.clip(np.divide(num, length2, out=np.zeros_like(num), where=length2 > 0),
+                       0.0, 1.0)
+
+    # edges ab, ac and bc; x = a + r ab + s ac on each, |ap - x|^2 from the dot products
+    d_bc = d00 - 2.0 * d01 + d11
+    t = np.stack([along(d20, d00), along(d21, d11),
+                  along(d21 - d20 - d01 + d00, d_bc)], axis=1)  # (N, 3)
+    r = np.stack([t[:, 0], np.zeros_like(d00), 1.0 - t[:, 2]], axis=1)
+    s = np.stack([np.zeros_like(d00), t[:, 1], t[:, 2]], axis=1)
+    e = (dpp[:, None] - 2.0 * (r * d20[:, None] + s * d21[:, None])
+         + r * r * d00[:, None] + 2.0 * r * s * d01[:, None] + s * s * d11[:, None])
+    k = np.argmin(e, axis=1)
+    rows = np.arange(len(p))
+    rk, sk = r[rows, k], s[rows, k]
+    bary = np.stack([1.0 - rk - sk, rk, sk], axis=1)
+    dist2 = e[rows, k]
+    bary[inside] = np.stack([1.0 - v[inside] - w[inside], v[inside], w[inside]], axis=1)
+    dist2 = np.where(inside, dpp - (v * d20 + w * d21), dist2)
+    return bary, np.maximum(dist2, 0.0)
+
+
+def _best_per_owner(owner: np.ndarray, dist2: np.ndarray, n_owners: int) -> np.ndarray:
+    """Index of the least dist2 for each owner 0..n_owners-1, given `owner` sorted
+    (non-decreasing) and every owner present (sort-free, unlike a lexsort)."""
+    starts = np.searchsorted(owner, np.arange(n_owners))
+    least = np.minimum.reduceat(dist2, starts)
+    hit = np.flatnonzero(dist2 <= least[owner])
+    first = np.r_[True, owner[hit][1:] != owner[hit][:-1]]
+    return hit[first]
 
 
 class ClosestPoint:
@@ -79,26 +100,38 @@ class ClosestPoint:
 
     def query(self, points: np.ndarray) -> tuple[SurfacePoints, np.ndarray]:
         """Closest surface points (K,) to `points` (K, 3) mm and their distances (K,) mm."""
-        mesh = self.mesh
         q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        _, nv = self._tree.query(q, k=self.k)
-        nv = nv.reshape(len(q), -1)
+        face = np.empty(len(q), dtype=np.int64)
+        bary = np.empty((len(q), 3))
+        dist = np.empty(len(q))
+        for lo in range(0, len(q), _BLOCK):  # blocks keep the temporaries in cache
+            sl = slice(lo, lo + _BLOCK)
+            face[sl], bary[sl], dist[sl] = self._query_block(q[sl])
+        return SurfacePoints(face, bary), dist
+
+    def _query_block(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        mesh = self.mesh
+        k = self.k
+        _, nv = self._tree.query(q, k=k)
+        nv = nv.reshape(len(q), k)
         vf = mesh.vertex_faces
         # candidate faces of every query: faces around its k nearest vertices
         flat = nv.ravel()
         start, count = vf.indptr[flat], np.diff(vf.indptr)[flat]
-        owner_v = np.repeat(np.arange(flat.size), count)
-        offset = np.arange(owner_v.size) - np.repeat(np.cumsum(count) - count, count)
-        cand = vf.indices[start[owner_v] + offset]
-        owner = owner_v // nv.shape[1]
-        tri = mesh.vertices[mesh.faces[cand]]
-        bary = closest_on_triangles(q[owner], tri[:, 0], tri[:, 1], tri[:, 2])
-        xyz = np.einsum("nj,njc->nc", bary, tri)
-        d = np.linalg.norm(xyz - q[owner], axis=1)
-        order = np.lexsort((d, owner))
-        first = np.r_[True, owner[order][1:] != owner[order][:-1]]
-        best = order[first]
-        return SurfacePoints(cand[best], bary[best]), d[best]
+        pair_v = np.repeat(np.arange(flat.size), count)
+        offset = np.arange(pair_v.size) - np.repeat(np.cumsum(count) - count, count)
+        cand = vf.indices[start[pair_v] + offset]
+        # a face around several of the k vertices is tested once (40 % fewer pairs)
+        key = np.unique((pair_v // k) * mesh.n_faces + cand)  # sorted by query
+        owner, cand = np.divmod(key, mesh.n_faces)
+        if np.any(np.bincount(owner, minlength=len(q)) == 0):
+            raise ValueError("The mesh has vertices without faces; remove them first.")
+        corners = mesh.faces[cand]
+        tri = mesh.vertices[corners]
+        bary, d2 = _closest_on_triangles(q[owner], tri[:, 0], tri[:, 1], tri[:, 2])
+        best = _best_per_owner(owner, d2, len(q))
+        xyz = np.einsum("nj,njc->nc", bary[best], tri[best])
+        return cand[best], bary[best], np.linalg.norm(xyz - q, axis=1)
 
 
 def closest_points(mesh: TriMesh, points: np.ndarray, k: int = 8
@@ -134,10 +167,8 @@ class LocalClosest:
         offset = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)
         cand = near.indices[start[owner] + offset]
         tri = vertices[self.faces[cand]]
-        q = np.asarray(points)[owner]
-        bary = closest_on_triangles(q, tri[:, 0], tri[:, 1], tri[:, 2])
-        d = np.linalg.norm(np.einsum("nj,njc->nc", bary, tri) - q, axis=1)
-        order = np.lexsort((d, owner))
-        first = np.r_[True, owner[order][1:] != owner[order][:-1]]
-        best = order[first]
-        return SurfacePoints(cand[best], bary[best]), d[best]
+        pts = np.asarray(points, dtype=np.float64)
+        bary, d2 = _closest_on_triangles(pts[owner], tri[:, 0], tri[:, 1], tri[:, 2])
+        best = _best_per_owner(owner, d2, len(previous))  # a face is in its own ring
+        xyz = np.einsum("nj,njc->nc", bary[best], tri[best])
+        return SurfacePoints(cand[best], bary[best]), np.linalg.norm(xyz - pts, axis=1)
