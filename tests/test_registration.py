@@ -89,6 +89,22 @@ def test_quality_flags_an_unrelated_target(faces):
                        stiffness=(50.0,), steps=2)
     assert not res.quality.ok
     assert "FAILED" in res.quality.describe()
+    # however well it ends up lying on the ball, the face had to be crushed to get there
+    assert res.quality.distorted_share > 0.5 and "resized" in res.quality.describe()
+
+
+def test_distorted_share_counts_the_area_that_grew_or_shrank_too_much(faces):
+    from cfr_addon.engine.registration import distorted_share
+
+    tpl, _ = faces
+    assert distorted_share(tpl, tpl.vertices * 1.4) == 0.0  # 1.96x the area: within 3x
+    assert distorted_share(tpl, tpl.vertices * 2.0) == 1.0  # 4x the area
+    from cfr_addon.engine.shapes import grid_patch
+
+    flat = grid_patch(20, 20, (10.0, 10.0))  # x, y in [0, 10]
+    squash = flat.vertices.copy()
+    squash[:, 0] = np.where(squash[:, 0] < 5.0, 0.1 * squash[:, 0], squash[:, 0] - 4.5)
+    assert distorted_share(flat, squash) == pytest.approx(0.5, abs=0.03)  # left half 10x
 
 
 @pytest.mark.slow
@@ -105,11 +121,11 @@ def test_registration_bar_on_remeshed_demo_subjects():
     rem = remeshed_skull(c, 0)
     assert rem.mesh.n_vertices != skull_tpl.n_vertices
     res = nonrigid_icp(skull_tpl, rem.mesh)
-    assert res.quality.ok
+    assert res.quality.ok and res.quality.distorted_share < 0.01, res.quality.describe()
     assert np.linalg.norm(res.vertices - c.skulls[0], axis=1).mean() < 1.0
     face_tpl = TriMesh(c.faces[1:].mean(axis=0), c.face_faces)
     rem = remeshed_face(c, 0)
     idx = np.array(list(c.face_landmarks.values()))
     res = nonrigid_icp(face_tpl, rem.mesh, landmarks=(idx, c.faces[0][idx]))
-    assert res.quality.ok
+    assert res.quality.ok and res.quality.distorted_share < 0.01, res.quality.describe()
     assert np.linalg.norm(res.vertices - c.faces[0], axis=1).mean() < 1.0

@@ -74,24 +74,30 @@ def procrustes(source: np.ndarray, target: np.ndarray, weights: np.ndarray | Non
 
 @dataclass(frozen=True)
 class RegistrationQuality:
-    """Residual distance from the registered vertices to the target (mm) and the share of
-    vertices that found no acceptable match (holes, missing parts, far off)."""
+    """Residual distance from the registered vertices to the target (mm), the share of
+    vertices that found no acceptable match (holes, missing parts, far off), and the share
+    of the template's area whose triangles grew or shrank more than DISTORTION times (a
+    template crushed or stretched onto the wrong shape can still lie on it)."""
 
     mean_mm: float
     p95_mm: float
     unmatched_share: float
     max_mean_mm: float
     max_unmatched: float
+    distorted_share: float = 0.0
+    max_distorted: float = 0.2
 
     @property
     def ok(self) -> bool:
-        return self.mean_mm <= self.max_mean_mm and self.unmatched_share <= self.max_unmatched
+        return (self.mean_mm <= self.max_mean_mm and self.unmatched_share <= self.max_unmatched
+                and self.distorted_share <= self.max_distorted)
 
     def describe(self) -> str:
         state = "ok" if self.ok else "FAILED"
         return (f"registration {state}: mean residual {self.mean_mm:.2f} mm, 95th percentile "
                 f"{self.p95_mm:.2f} mm, {100 * self.unmatched_share:.1f} % of the template "
-                "without a close match")
+                f"without a close match, {100 * self.distorted_share:.1f} % of its area "
+                f"resized more than {DISTORTION:g}x")
 
 
 class _Matcher:
@@ -202,11 +208,23 @@ def affine_icp(source: TriMesh, target: TriMesh, iterations: int = 20, trim: flo
 
 
 def _quality(dist: np.ndarray, ok: np.ndarray, target: TriMesh,
-             max_mean: float | None = None, max_unmatched: float = 0.2) -> RegistrationQuality:
+             max_mean: float | None = None, max_unmatched: float = 0.2,
+             distorted: float = 0.0) -> RegistrationQuality:
     d = dist[ok] if ok.any() else dist
     mm = 0.01 * target.bbox_diagonal if max_mean is None else max_mean
     return RegistrationQuality(float(d.mean()), float(np.percentile(d, 95)),
-                               float(1.0 - ok.mean()), mm, max_unmatched)
+                               float(1.0 - ok.mean()), mm, max_unmatched, distorted)
+
+
+def distorted_share(template: TriMesh, vertices: np.ndarray) -> float:
+    """Share of the template's area (0-1) whose triangles changed area by more than
+    DISTORTION times (either way) when moved to `vertices` (V, 3) mm."""
+    before = template.face_areas
+    after = template.with_vertices(vertices).face_areas
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = after / before
+    off = ~((ratio <= DISTORTION) & (ratio >= 1.0 / DISTORTION))  # NaN counts as off
+    return float(before[off].sum() / max(before.sum(), 1e-300))
 
 
 @dataclass(frozen=True)
@@ -225,6 +243,10 @@ class NonRigidResult:
 #: residual of 0.1 mm; ending at 1 fitted the surface to 0.00 mm but slid 1.9 / 0.9 mm.
 STIFFNESS = (200.0, 100.0, 50.0, 20.0)
 STEPS = 2
+#: A triangle of the registered template whose area changed by more than this factor
+#: (either way) counts as distorted. Registrations of the demo templates onto remeshed
+#: subjects stay within 1.5x; a face template crushed onto a ball shrank 300-1000x.
+DISTORTION = 3.0
 
 
 def nonrigid_icp(template: TriMesh, target: TriMesh, *,
@@ -293,7 +315,8 @@ def nonrigid_icp(template: TriMesh, target: TriMesh, *,
                 break
     v = d_mat @ x
     q, _, dist, ok = matcher.match(v, _normals(template, v), max_dist)
-    quality = _quality(dist, ok, target, max_unmatched=max_unmatched)
+    quality = _quality(dist, ok, target, max_unmatched=max_unmatched,
+                       distorted=distorted_share(template, v))
     return NonRigidResult(v, ok, quality)
 
 
