@@ -1,5 +1,8 @@
 """The built extension zips: their contents, and the Linux zip installed into the bpy module.
 
+The installed add-on then runs its own operators (Face Setup, Build Network, Shape Index,
+Train, Reconstruct: scipy, cholespy and scikit-learn) on a small SYNTHETIC demo cohort.
+
 The install runs in a subprocess of the Blender venv's Python, because Blender reads its user
 directories (BLENDER_USER_RESOURCES, BLENDER_USER_EXTENSIONS) when bpy is first imported and
 this process imported bpy long ago. Inside, every module of the venv that Blender's own Python
@@ -110,7 +113,8 @@ def test_check_zip_catches_a_missing_wheel_and_numpy(built, tmp_path):
     assert "scipy==" in text and "numpy" in text and "__pycache__" in text
 
 
-# Runs inside the fresh Blender process: isolate, install, enable, compute, report as JSON.
+# Runs inside the fresh Blender process: isolate, install, enable, run the add-on's own
+# operators (bpy.ops.cfr.*) on a small SYNTHETIC demo cohort, report as JSON.
 INSTALL_SCRIPT = r'''
 import importlib, importlib.abc, importlib.machinery, importlib.metadata as md
 import json, os, re, site, sys
@@ -164,10 +168,9 @@ bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
 pkg = "bl_ext.user_default.cfr_addon"
 enabled = pkg in bpy.context.preferences.addons
 geodesic = importlib.import_module(pkg + ".engine.geodesic")
-shapes = importlib.import_module(pkg + ".engine.shapes")
 linsolve = importlib.import_module(pkg + ".engine.linsolve")
-from scipy.spatial import cKDTree
-from sklearn.decomposition import PCA
+cohorts = importlib.import_module(pkg + ".engine.cohort")
+convert = importlib.import_module(pkg + ".blender.convert")
 
 # every module must import under bl_ext.* (relative imports only) on the bundled wheels
 import pkgutil
@@ -179,15 +182,46 @@ for info in pkgutil.walk_packages(addon.__path__, pkg + "."):
     except Exception as ex:
         import_errors[info.name] = f"{type(ex).__name__}: {ex}"
 
-r = 50.0
-sphere = shapes.icosphere(3, radius=r)
-heat = geodesic.HeatGeodesics(sphere)
-d = heat.distance(0)
-v = sphere.vertices
-exact = r * np.arccos(np.clip(v @ v[0] / r**2, -1.0, 1.0))
-stretched = v * np.array([3.0, 1.0, 0.5])
-pca = PCA(n_components=3).fit(stretched)
-nn, _ = cKDTree(v).query(v, k=2)
+
+def make_active(obj):
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+
+
+def run(name, **kw):
+    try:
+        return sorted(getattr(bpy.ops.cfr, name)(**kw))
+    except RuntimeError as ex:  # an operator's report or a failed poll
+        return [f"RuntimeError: {ex}"]
+
+
+# 7 SYNTHETIC subjects: 6 to train on, the 7th for the face steps and the reconstruction
+import tempfile
+work = tempfile.mkdtemp()
+cohort = cohorts.demo_cohort(7, resolution=4.0)
+cohorts.write_cohort(cohort.subset(range(6)), os.path.join(work, "cohort"))
+ops = {}
+face = convert.trimesh_to_object("Face", cohort.face(6))
+make_active(face)
+ops["face_setup"] = run("face_setup")
+ops["build_network"] = run("build_network")  # heat geodesics: scipy + cholespy
+ops["shape_index"] = run("shape_index")  # curvature: scipy
+si = convert.get_float_attribute(face.data, "cfr_shape_index")
+dist = convert.get_float_attribute(face.data, "cfr_geodesic_distance")
+s = bpy.context.scene.cfr
+s.cohort_folder, s.train_output = os.path.join(work, "cohort"), os.path.join(work, "m.npz")
+ops["train_model"] = run("train_model")  # PLS and k-fold: scikit-learn
+skull = convert.trimesh_to_object("Skull", cohort.skull(6))
+make_active(skull)
+ops["reconstruct"] = run("reconstruct")
+rec = bpy.data.objects.get("Skull.reconstruction")
+rec_err = unc = None
+if rec is not None:
+    got = convert.object_to_trimesh(rec).vertices
+    rec_err = float(np.linalg.norm(got - cohort.face(6).vertices, axis=1).mean())
+    unc = convert.get_float_attribute(rec.data, "cfr_uncertainty_mm")
 mods = ("scipy", "sklearn", "cholespy", "joblib", "threadpoolctl")
 print("RESULT " + json.dumps({
     "blender": list(bpy.app.version),
@@ -199,10 +233,18 @@ print("RESULT " + json.dumps({
     "n_modules": sum(1 for _ in pkgutil.walk_packages(addon.__path__, pkg + ".")),
     "modules": {m: importlib.import_module(m).__file__ for m in mods},
     "backend": linsolve.backend_name(),
-    "heat_max_rel_err": float(np.max(np.abs(d - exact)) / (np.pi * r)),
-    "pca_axis0": pca.components_[0].tolist(),
-    "pca_ratio": pca.explained_variance_ratio_.tolist(),
-    "nn_over_edge": float(np.median(nn[:, 1]) / sphere.mean_edge_length),
+    "ops": ops,
+    "shape_index": None if si is None else [float(np.nanmin(si)), float(np.nanmax(si)),
+                                            float(np.isfinite(si).mean())],
+    "shape_index_layer": face.data.color_attributes.get("CFR Shape Index") is not None,
+    "network": "Face.network" in bpy.data.objects,
+    "distance_max": None if dist is None else float(np.nanmax(dist)),
+    "model_file": os.path.isfile(s.train_output),
+    "model_source": [s.model_source, s.model_path == s.train_output],
+    "reconstruction_vertices": None if rec is None else len(rec.data.vertices),
+    "face_vertices": cohort.face(6).n_vertices,
+    "reconstruction_error_mm": rec_err,
+    "uncertainty_mm": None if unc is None else [float(unc.min()), float(unc.max())],
 }))
 '''
 
@@ -243,10 +285,14 @@ def test_linux_zip_installs_and_runs_on_its_own_wheels(built, python, tmp_path):
     for name, file in res["modules"].items():
         assert Path(file).resolve().is_relative_to(site), f"{name} loaded from {file}"
     assert res["backend"] == "cholmod"  # cholespy's CHOLMOD from the bundled wheel
-    # heat-method distance on a 642-vertex sphere against the great-circle distance
-    assert res["heat_max_rel_err"] < 0.05
-    # PCA of an ellipsoid with semi-axes 3:1:0.5 finds x first, variances in that order
-    assert abs(res["pca_axis0"][0]) > 0.99
-    assert res["pca_ratio"][0] > res["pca_ratio"][1] > res["pca_ratio"][2]
-    # nearest neighbours (scipy's KD-tree) sit about one edge apart
-    assert 0.7 < res["nn_over_edge"] < 1.3
+    # the installed add-on's operators ran on those wheels
+    assert res["ops"] == {op: ["FINISHED"] for op in
+                          ("face_setup", "build_network", "shape_index", "train_model",
+                           "reconstruct")}, res["ops"]
+    lo, hi, share = res["shape_index"]
+    assert 0.0 <= lo < 0.3 and 0.7 < hi <= 1.0 and share > 0.95  # caps to cups, nearly all
+    assert res["shape_index_layer"] and res["network"] and res["distance_max"] > 50.0
+    assert res["model_file"] and res["model_source"] == ["FILE", True]
+    assert res["reconstruction_vertices"] == res["face_vertices"]
+    assert res["reconstruction_error_mm"] < 10.0  # a held-out face, from 6 subjects
+    assert 0.0 < res["uncertainty_mm"][0] <= res["uncertainty_mm"][1] < 50.0
