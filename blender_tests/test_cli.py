@@ -3,7 +3,9 @@ module, in subprocesses, on a small demo cohort (14 subjects, coarse meshes). Ev
 command on files it wrote itself and reads back; a corrupt mesh and a wrong model in a
 batch are reported and skipped while the others finish; --resume does no work twice;
 --jobs workers and --shard tasks merge into one report; outputs reopen (.blend in bpy,
-JSON, CSV one row per case, PNG); the plain-Python fallback and --units."""
+JSON, CSV one row per case, PNG); the plain-Python fallback and --units. Second runs into
+one folder (more cases, changed parameters or software, --overwrite clearing stale
+files), a damaged cohort file, skull-size checks and warnings, OBJ through Blender."""
 
 from __future__ import annotations
 
@@ -22,9 +24,10 @@ import bpy
 import numpy as np
 import pytest
 
-from cfr_addon.engine.cohort_io import read_mesh, write_ply
+from cfr_addon.engine.cohort_io import read_mesh, write_obj, write_ply
 from cfr_addon.engine.mesh import TriMesh
-from cfr_addon.engine.model import HFGGRModel
+from cfr_addon.engine.model import SOFTWARE_VERSION, HFGGRModel
+from cfr_addon.engine.regions import REGIONS
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = ROOT / "scripts" / "cfr.py"
@@ -254,8 +257,59 @@ def test_jobs_shards_and_merge(demo, batch_dir, tmp_path):
     assert r.returncode == 1 and errors(r) == [e for e in errors(r) if "corrupt" in e]
     rep = json.loads((tmp_path / "merged.json").read_text())
     assert rep["n_cases"] == 3 and rep["n_ok"] == 2
+    blend = re.search(r"\.blend \(first case\): (\S+)", r.stdout).group(1)
+    assert Path(blend).is_file() and Path(blend).parent.parent in (a, b)
+    assert rep["warnings"] == [] and "warning:" not in r.stderr
     assert len(csv_rows(merged / "cases.csv")) == 3
     assert not [h for h in _hrefs(merged / "report.html") if not (merged / h).exists()]
+
+
+# ================================================== second runs into one folder
+def test_second_runs_into_one_folder(demo, tmp_path):
+    out, _ = demo
+    model = out / "model.npz"
+    s12, s13 = (out / "cohort" / "meshes" / f"{i}_skull.ply" for i in HELD)
+    d = tmp_path / "rec"
+    same = ("--model", model, "-o", d, "--no-render", *FAST)
+    assert cli("reconstruct", s12, *same).returncode == 0
+    r = cli("reconstruct", s13, *same)  # another case, the same settings: both reported
+    assert r.returncode == 0 and "1 added" in r.stdout, r.stderr
+    rep = json.loads((d / "report.json").read_text())
+    assert [c["id"] for c in rep["cases"]] == ["demo012_skull", "demo013_skull"]
+    sw = records(d)["demo012_skull"]["software"]
+    assert sw["cfr_engine"] == SOFTWARE_VERSION and sw["blender"] == bpy.app.version_string
+
+    # a changed parameter refuses before any work, with or without --resume: one line
+    files = sorted((d / "cases").iterdir()) + [d / "run.json", d / "report.json"]
+    stamps = [p.stat().st_mtime_ns for p in files]
+    for flag in ((), ("--resume",)):
+        r = cli("reconstruct", s12, s13, "--model", model, "-o", d, "--no-render",
+                "--geodesics", 24, "--iso", 14, *flag)
+        assert r.returncode == 2 and len(errors(r)) == 1 and r.stdout == ""
+        assert "iso 12 -> 14" in r.stderr and "--overwrite" in r.stderr
+    # so does other software (here the run says it was made at another git commit)
+    run = json.loads((d / "run.json").read_text())
+    run["provenance"]["git_commit"] = "ab" * 20
+    (d / "run.json").write_text(json.dumps(run))
+    r = cli("reconstruct", s12, s13, *same, "--resume")
+    assert r.returncode == 2 and "git_commit abababababab -> null" in errors(r)[0]
+    assert [p.stat().st_mtime_ns for p in files[:-2]] == stamps[:-2]
+
+    # --overwrite: the new run replaces the old one; the case's stale files go, the
+    # user's stay, and Blender leaves no .blend1 backup
+    case = d / "demo013_skull"
+    (case / "demo013_skull.blend1").write_text("an old backup")
+    (case / "similarity.png").write_text("a render this run does not make")
+    (case / "notes.txt").write_text("the user's own file")
+    r = cli("reconstruct", s13, "--model", model, "-o", d, "--render-size", 40,
+            "--geodesics", 24, "--iso", 14, "--overwrite")
+    assert r.returncode == 0 and "replaces it" in r.stdout, r.stderr
+    assert sorted(p.name for p in case.iterdir()) == sorted([
+        "demo013_skull.blend", "demo013_skull_face.ply", "notes.txt", "overview.png",
+        "uncertainty.png", "shape_index.png", "regions.png"])
+    rep = json.loads((d / "report.json").read_text())
+    assert [c["id"] for c in rep["cases"]] == ["demo013_skull"]
+    assert rep["run"]["parameters"]["iso"] == 14
 
 
 # ==================================================================== evaluate
@@ -264,6 +318,7 @@ def test_evaluate_pairs_with_ratings_and_a_single_pair(demo, tmp_path):
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("id,original,reconstruction\n" + "".join(
         f"{i},{out}/cohort/meshes/{i}_face.ply,{out}/{i}/{i}_face.ply\n" for i in HELD)
+        + f"self,{out}/cohort/meshes/demo011_face.ply,{out}/cohort/meshes/demo011_face.ply\n"
         + f"gone,{out}/cohort/meshes/demo012_face.ply,{tmp_path}/no_such_face.obj\n")
     ratings = tmp_path / "ratings.csv"
     ratings.write_text("case,rater,degree,most_similar,least_similar\n"
@@ -280,7 +335,15 @@ def test_evaluate_pairs_with_ratings_and_a_single_pair(demo, tmp_path):
     assert ra["n_cases"] == 2 and set(ra["cases"]) == set(HELD)
     assert ra["cases"]["demo012"]["interval"] == pytest.approx([0.8, 0.95])
     assert (ev / "plots" / "ratings_agreement.png").is_file()
-    assert [row["id"] for row in csv_rows(ev / "cases.csv")] == [*HELD, "gone"]
+    assert [row["id"] for row in csv_rows(ev / "cases.csv")] == [*HELD, "self", "gone"]
+    # the evaluation paper's Table 4 (mean per region) and Table 3 (|r| with the global)
+    byreg = rep["summary"]["similarity_by_region"]
+    glob = [records(ev)[i]["row"]["global_similarity"] for i in (*HELD, "self")]
+    assert byreg["mean"]["global"] == pytest.approx(np.mean(glob))
+    assert set(byreg["abs_r_with_global"]) == set(REGIONS)
+    assert all(v is None or 0.0 <= v <= 1.0 for v in byreg["abs_r_with_global"].values())
+    assert any(v is not None for v in byreg["abs_r_with_global"].values())
+    assert "Tables 3 and 4" in (ev / "report.html").read_text()
     demo_rec = records(out)["demo012"]["row"]
     ev_rec = records(ev)["demo012"]["row"]
     # the same pair through the demo's reconstruct+evaluate and through evaluate, with the
@@ -300,18 +363,36 @@ def test_evaluate_pairs_with_ratings_and_a_single_pair(demo, tmp_path):
 def test_crossval_all_methods_with_workers(demo, tmp_path):
     out, _ = demo
     cv = tmp_path / "cv"
-    r = cli("crossval", out / "cohort", "-o", cv, "--limit", 2, "--jobs", 2)
+    r = cli("crossval", out / "cohort", "-o", cv, "--limit", 3, "--jobs", 2)
     assert r.returncode == 0, r.stdout + r.stderr
+    # each fold's line as it ends, counted over the task, with the time left
+    assert re.search(r"^\[1/2 task 0/2\] demo000: fold done \(\d+\.\d s\) - mean error mm: "
+                     r"hfggr [\d.]+, .*\| elapsed \d+:\d\d \| ETA \d+:\d\d$", r.stdout, re.M)
+    assert re.search(r"^\[1/1 task 1/2\] demo006: fold done", r.stdout, re.M)
     rep = json.loads((cv / "report.json").read_text())
     assert set(rep["summary"]["methods"]) == {"hfggr", "pca", "dense_plsr", "mean_face"}
-    assert rep["summary"]["n_subjects"] == 2
+    assert rep["summary"]["n_subjects"] == 3
     rows = csv_rows(cv / "cases.csv")
-    assert [row["id"] for row in rows] == ["demo000", "demo013"]
+    assert [row["id"] for row in rows] == ["demo000", "demo006", "demo013"]
     assert all(0.5 < float(row["hfggr_mean_mm"]) < 15 for row in rows)
     for p in rep["plots"]:
         assert (cv / p).is_file()
-    r = cli("crossval", out / "cohort", "-o", cv, "--limit", 2, "--resume")
-    assert r.returncode == 0 and "2 case(s) already finished" in r.stdout
+    r = cli("crossval", out / "cohort", "-o", cv, "--limit", 3, "--resume")
+    assert r.returncode == 0 and "3 case(s) already finished" in r.stdout
+
+
+def test_a_damaged_cohort_file_stops_crossval_and_train_before_any_work(demo, tmp_path):
+    out, _ = demo
+    co = tmp_path / "cohort"
+    shutil.copytree(out / "cohort", co)
+    bad = co / "meshes" / "demo005_face.ply"
+    bad.write_bytes(bad.read_bytes()[:2000])  # the header and part of the vertices
+    for args in (("crossval", co, "-o", tmp_path / "cv", "--limit", 2),
+                 ("train", co, "-o", tmp_path / "m.npz")):
+        r = cli(*args)
+        assert r.returncode == 1 and len(errors(r)) == 1, r.stderr
+        assert "demo005_face.ply is unreadable" in r.stderr and "truncated" in r.stderr
+    assert not (tmp_path / "cv").exists() and not (tmp_path / "m.npz").exists()
 
 
 # ======================================================= help, fallback, units
@@ -388,6 +469,33 @@ def test_units_are_converted_and_recorded(demo, tmp_path, fresh_scene):
     assert rec["result"]["skull"]["bbox_mm"][1] == pytest.approx(mm.vertices.max(0), abs=1e-3)
     bpy.ops.wm.open_mainfile(filepath=str(res / "skull_cm" / "skull_cm.blend"))
     assert bpy.context.scene.unit_settings.scale_length == pytest.approx(0.01)
+
+
+def test_obj_through_blender_and_the_skull_size_checks(demo, tmp_path):
+    out, _ = demo
+    model = out / "model.npz"
+    mm = read_mesh(out / "cohort/meshes/demo012_skull.ply")
+    write_obj(tmp_path / "as_obj.obj", mm)
+    write_ply(tmp_path / "in_cm.ply", mm.with_vertices(mm.vertices / 10.0))  # no --units
+    write_ply(tmp_path / "large.ply", mm.with_vertices(mm.vertices * 1.5))
+    res = tmp_path / "res"
+    r = cli("reconstruct", tmp_path / "as_obj.obj", tmp_path / "in_cm.ply",
+            tmp_path / "large.ply", "--model", model, "-o", res, "--no-render", *FAST)
+    assert r.returncode == 1
+    assert len(errors(r)) == 1 and errors(r)[0].startswith("error: in_cm:")
+    assert "--units cm" in errors(r)[0]
+    # Blender's OBJ importer keeps the file's vertex order: the model's topology as it is
+    rec = records(res)
+    assert rec["as_obj"]["row"]["correspondence"] == "template"
+    want = HFGGRModel.load(model).reconstruct(mm.vertices).vertices
+    got = read_mesh(res / "as_obj" / "as_obj_face.ply").vertices
+    np.testing.assert_allclose(got, want, atol=2e-3)
+    # a warning reaches the progress line, cases.csv and report.html
+    assert re.search(r"\] large: ok .*- warning: the skull is 1\.5 times", r.stdout)
+    rows = {x["id"]: x for x in csv_rows(res / "cases.csv")}
+    assert "1.5 times" in rows["large"]["warnings"] and rows["as_obj"]["warnings"] == ""
+    page = (res / "report.html").read_text()
+    assert "<h2>Warnings</h2>" in page and "1.5 times" in page
 
 
 def test_network_command_reads_through_blender(demo, tmp_path):

@@ -261,3 +261,115 @@ def test_html_escapes_and_links(tmp_path):
     p = R.write_html(tmp_path / "r.html", "T & U", [("S", table)], warning="SYNTHETIC")
     text = p.read_text()
     assert "<title>T &amp; U</title>" in text and "SYNTHETIC" in text
+
+
+# ============================================================ provenance, reruns
+def test_fingerprint_follows_the_software(tmp_path):
+    d = batch.describe_inputs(batch.Case("a", {}))
+    a = batch.fingerprint(d, {"iso": 12}, {"cfr_engine": "0.1.0", "git_commit": "abc"})
+    assert a == batch.fingerprint(d, {"iso": 12}, {"git_commit": "abc", "cfr_engine": "0.1.0"})
+    assert a != batch.fingerprint(d, {"iso": 12}, {"cfr_engine": "0.1.0", "git_commit": "def"})
+    assert a != batch.fingerprint(d, {"iso": 12})
+
+
+def test_differences_and_merged_ids():
+    old = {"iso": 12, "methods": ("a", "b"), "units": "mm"}
+    new = {"iso": 14, "methods": ["a", "b"], "units": "mm", "seed": 0}
+    assert batch.same_json(old["methods"], new["methods"])  # a tuple read back as a list
+    assert batch.differences(old, new) == ["iso 12 -> 14", "seed null -> 0"]
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    assert batch.differences({"git_commit": commit}, {}, " vs ") == [
+        "git_commit 0123456789ab vs null"]
+    assert batch.merged_ids(["a", "b"], ["c", "a"]) == ["a", "b", "c"]
+
+
+def test_clearing_a_case_removes_only_what_the_product_wrote(tmp_path):
+    folder = tmp_path / "c1"
+    folder.mkdir()
+    for name in ("c1.blend", "c1.blend1", "similarity.png", "listed.ply", "notes.txt"):
+        (folder / name).write_text("x")
+    (tmp_path / "elsewhere.ply").write_text("x")
+    batch.write_json_atomic(batch.record_path(tmp_path, "c1"), {
+        "id": "c1", "status": "ok", "outputs": {"face": "c1/listed.ply",
+                                                "outside": "elsewhere.ply"}})
+    gone = batch.clear_case_outputs(tmp_path, "c1", ["c1.blend", "c1.blend1",
+                                                     "similarity.png", "overview.png"])
+    assert sorted(p.name for p in gone) == ["c1.blend", "c1.blend1", "listed.ply",
+                                            "similarity.png"]
+    assert [p.name for p in folder.iterdir()] == ["notes.txt"]  # the user's file stays
+    assert (tmp_path / "elsewhere.ply").exists()  # outside the case's folder: untouched
+    assert not batch.record_path(tmp_path, "c1").exists()
+    (folder / "notes.txt").unlink()
+    batch.clear_case_outputs(tmp_path, "c1", [])
+    assert not folder.exists()  # an empty case folder goes too
+
+
+def test_progress_lines_at_a_given_count():
+    t = iter([0.0, 10.0, 20.0])
+    out = io.StringIO()
+    p = batch.Progress(4, stream=out, clock=lambda: next(t))
+    p.line("S2", "fold done", 10.0, done=2)
+    p.line("S3", "failed", 1.0)  # continues from the count given
+    assert out.getvalue().splitlines() == [
+        "[2/4] S2: fold done (10.0 s) | elapsed 0:10 | ETA 0:10",
+        "[3/4] S3: failed (1.0 s) | elapsed 0:20 | ETA 0:07"]
+
+
+# ================================================================= cohort files
+def _grid(n: int = 5, seed: int = 0):
+    from cfr_addon.engine.mesh import TriMesh
+
+    y, x = np.mgrid[0:n, 0:n].astype(float)
+    z = np.random.default_rng(seed).normal(0, 0.3, x.shape)
+    k = np.arange(n * n).reshape(n, n)
+    a, b, c, d = k[:-1, :-1].ravel(), k[:-1, 1:].ravel(), k[1:, :-1].ravel(), k[1:, 1:].ravel()
+    faces = np.r_[np.c_[a, b, d], np.c_[a, d, c]]
+    return TriMesh(np.c_[x.ravel(), z.ravel(), y.ravel()] * 10.0, faces)
+
+
+def _stl(path, mesh, ascii_: bool = False) -> None:
+    tri = mesh.vertices[mesh.faces]
+    if ascii_:
+        path.write_text("solid t\n" + "".join(
+            "facet normal 0 0 0\nouter loop\n" + "".join(f"vertex {x:.17g} {y:.17g} {z:.17g}\n"
+                                                        for x, y, z in t)
+            + "endloop\nendfacet\n" for t in tri) + "endsolid t\n")
+        return
+    rec = np.zeros(len(tri), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec["v"] = tri
+    path.write_bytes(b"solid (a binary file may start so)".ljust(80, b" ")
+                     + np.uint32(len(tri)).tobytes() + rec.tobytes())
+
+
+def test_stl_cohort_reads_in_one_topology_and_damage_is_named(tmp_path):
+    from cfr_addon.engine.cohort import read_cohort
+    from cfr_addon.engine.cohort_io import read_mesh
+    from cfr_addon.engine.mesh import MeshError
+
+    (tmp_path / "cohort.csv").write_text("id,skull,face\n" + "".join(
+        f"s{i},s{i}_skull.stl,s{i}_face.stl\n" for i in range(3)))
+    for i in range(3):  # the same triangles, other coordinates; one face in ASCII STL
+        _stl(tmp_path / f"s{i}_skull.stl", _grid(5, i))
+        _stl(tmp_path / f"s{i}_face.stl", _grid(4, 10 + i), ascii_=i == 2)
+    cohort = read_cohort(tmp_path)
+    assert cohort.skulls.shape == (3, 25, 3) and cohort.faces.shape == (3, 16, 3)
+    # welded in order of first appearance: each triangle is the same points as before
+    want = _grid(5, 1)
+    got = cohort.skull(1)
+    np.testing.assert_allclose(got.vertices[got.faces], want.vertices[want.faces], atol=1e-5)
+    # triangles in another order: another numbering, so not one topology
+    m = _grid(5, 1)
+    _stl(tmp_path / "s1_skull.stl", type(m)(m.vertices, m.faces[::-1]))
+    with pytest.raises(MeshError, match="topology"):
+        read_cohort(tmp_path)
+    data = (tmp_path / "s0_face.stl").read_bytes()
+    (tmp_path / "s0_face.stl").write_bytes(data[: len(data) // 2])
+    with pytest.raises(MeshError, match=r"s0_face\.stl.*truncated"):
+        read_mesh(tmp_path / "s0_face.stl")
+    from cfr_addon.engine.cohort_io import write_ply
+
+    write_ply(tmp_path / "p.ply", _grid())
+    data = (tmp_path / "p.ply").read_bytes()
+    (tmp_path / "p.ply").write_bytes(data[: len(data) // 2])
+    with pytest.raises(MeshError, match=r"p\.ply is unreadable .*truncated"):
+        read_mesh(tmp_path / "p.ply")
