@@ -3,7 +3,10 @@
     .venv-blender/bin/python scripts/render_blender_pictures.py [--out docs/blender] [--quick]
 
 Runs the add-on's own operators (bpy module, headless) on the built-in SYNTHETIC demo cohort:
-subject 0 is the "original", subject 1 plays the "reconstruction". Renders with Workbench
+subject 0 is the "original", subject 1 plays the "reconstruction". Then the demo model
+(trained on the first 40 demo subjects on first use, then cached) reconstructs the
+held-out subject 40's skull: reconstruction.png (skull / reconstruction / true face) and
+uncertainty.png (its CFR Uncertainty layer). Renders with Workbench
 (Solid shading, colour = the active colour attribute, Standard view transform so the colours
 are the layer's colours). The network's edges are drawn as thin tubes (a copy as a curve),
 since a render does not show loose edges.
@@ -25,6 +28,7 @@ import numpy as np  # noqa: E402
 
 import cfr_addon  # noqa: E402
 from cfr_addon.blender import convert, faces  # noqa: E402
+from cfr_addon.blender import operators_reconstruct as R  # noqa: E402
 from cfr_addon.engine import colormaps  # noqa: E402
 from cfr_addon.engine.cohort import demo_cohort  # noqa: E402
 from cfr_addon.engine.regions import REGION_COLORS, REGIONS  # noqa: E402
@@ -64,9 +68,10 @@ def _coloured(me: bpy.types.Mesh, srgb) -> None:
     me.color_attributes.active_color_name = me.color_attributes.default_color_name = "c"
 
 
-def _label(scene, cam, text: str, x: float, y: float, size: float, srgb=(0.92, 0.92, 0.92)):
+def _label(scene, cam, text: str, x: float, y: float, size: float, srgb=(0.92, 0.92, 0.92),
+           align: str = "LEFT"):
     cu = bpy.data.curves.new("label", "FONT")
-    cu.body, cu.size = text, size
+    cu.body, cu.size, cu.align_x = text, size, align
     tmp = bpy.data.objects.new("label", cu)
     scene.collection.objects.link(tmp)
     bpy.context.view_layer.update()
@@ -92,10 +97,14 @@ def _swatch(scene, cam, srgb, x: float, y: float, size: float) -> None:
     ob["legend"] = True
 
 
-def legend(scene, cam, title: str, entries: list[tuple[tuple, str]]) -> None:
-    """A title and one swatch + text per entry, on the right of the picture."""
+def clear_legend() -> None:
     for ob in [o for o in bpy.data.objects if o.get("legend")]:
         bpy.data.objects.remove(ob)
+
+
+def legend(scene, cam, title: str, entries: list[tuple[tuple, str]]) -> None:
+    """A title and one swatch + text per entry, on the right of the picture."""
+    clear_legend()
     w = cam.data.ortho_scale
     x0 = 0.5 * w * 0.52
     step = 0.055 * w
@@ -286,8 +295,72 @@ def main() -> int:
     print("similarities", {r: round(v, 3) for r, v in zip(REGIONS, scores, strict=True)})
     print(f"deviation mean {recon['cfr_deviation_mean_mm']:.2f} mm, "
           f"RMS {recon['cfr_deviation_rms_mm']:.2f} mm")
+
+    # 6. a held-out skull, its reconstruction and true face, 7. the uncertainty
+    reconstruction_pictures(scene, out)
     print(f"total {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def _reconstruct_held_out(scene) -> tuple[bpy.types.Object, ...]:
+    """Skull, reconstruction (by the demo model) and true face of the first demo subject
+    the demo model was not trained on."""
+    held = R.DEMO_SUBJECTS
+    cohort = demo_cohort(n_subjects=held + 1, seed=R.DEMO_SEED, resolution=R.DEMO_RESOLUTION)
+    skull = convert.trimesh_to_object("Skull", cohort.skull(held))
+    true = convert.trimesh_to_object("True face", cohort.face(held))
+    view = bpy.context.view_layer
+    for o in view.objects:
+        o.select_set(False)
+    view.objects.active = skull
+    skull.select_set(True)
+    scene.cfr.model_source = "DEMO"
+    assert bpy.ops.cfr.reconstruct() == {"FINISHED"}
+    rec = bpy.data.objects[skull.name + ".reconstruction"]
+    for o in (skull, true, rec):
+        o.data.polygons.foreach_set("use_smooth", [True] * len(o.data.polygons))
+    return skull, rec, true
+
+
+def reconstruction_pictures(scene, out: Path) -> None:
+    """reconstruction.png: skull / reconstruction / true face, side by side, labelled;
+    uncertainty.png: the reconstruction's CFR Uncertainty layer with its legend."""
+    for o in scene.objects:
+        o.hide_render = True
+    skull, rec, true = _reconstruct_held_out(scene)
+    skull.color, true.color, rec.color = (0.85, 0.83, 0.75, 1.0), *[(0.93, 0.78, 0.68, 1.0)] * 2
+    v = convert.object_to_trimesh(rec).vertices
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    top = convert.object_to_trimesh(skull).vertices[:, 2].max()  # the skull is taller
+    target = 0.5 * (lo + hi)
+    gap = 1.15 * (hi[0] - lo[0])  # mm = Blender units here
+    skull.location.x, true.location.x = -gap, gap
+    size = 0.12 * gap
+    below = lo[2] - target[2] - 1.5 * size  # the labels' baseline, from the centre
+    dz = 0.5 * (below - size + top - 2 * target[2])  # centre between labels and skull top
+    cam = camera(scene, 0.0, 3.0 * gap + 0.15 * (hi[0] - lo[0]), target + [0.0, 0.0, dz])
+    cam.data.shift_x = 0.0
+    clear_legend()
+    for x, text in ((-gap, "skull"), (0.0, "reconstruction"), (gap, "true face")):
+        _label(scene, cam, text, x, below - dz, size, align="CENTER")
+    render(scene, out / "reconstruction.png", "OBJECT")
+
+    skull.hide_render = true.hide_render = True
+    bpy.context.view_layer.objects.active = rec
+    bpy.ops.cfr.show_layer(layer="CFR Uncertainty")
+    rng = rec["cfr_uncertainty_range_mm"]
+    unc = colormaps.UNCERTAINTY.srgb(np.array([0.0, 0.25, 0.5, 0.75, 1.0]))
+    cam = camera(scene, 20.0, 1.2 * 1.45 * 1.08 * (hi[2] - lo[2]), target)
+    legend(scene, cam, "CFR Uncertainty (mm)", [
+        (unc[0], "0: confident"), (unc[1], f"{rng / 4:g}"), (unc[2], f"{rng / 2:g}"),
+        (unc[3], f"{3 * rng / 4:g}"), (unc[4], f"{rng:g} or more: uncertain")])
+    w = cam.data.ortho_scale
+    for k, line in enumerate((f"mean {rec['cfr_uncertainty_mean_mm']:.1f} mm, "
+                              f"max {rec['cfr_uncertainty_max_mm']:.1f} mm",
+                              "predictive SD per vertex;", "SYNTHETIC demo model")):
+        _label(scene, cam, line, 0.26 * w, (-0.1 - 0.04 * k) * w, 0.026 * w)
+    render(scene, out / "uncertainty.png", "VERTEX")
+    print(f"reconstruction: uncertainty mean {rec['cfr_uncertainty_mean_mm']:.1f} mm")
 
 
 if __name__ == "__main__":
