@@ -130,7 +130,7 @@ def test_bad_model_files_are_refused_clearly(split, model, tmp_path):
     with pytest.raises(ModelError, match="does not exist"):
         HFGGRModel.load(tmp_path / "missing.npz")
     (tmp_path / "notes.npz").write_text("not a model\n")  # a text file named like a model
-    with pytest.raises(ModelError, match="not an .npz archive"):
+    with pytest.raises(ModelError, match=r"not an \.npz archive"):
         HFGGRModel.load(tmp_path / "notes.npz")
 
 
