@@ -3,7 +3,10 @@
 faces, coloured as in the evaluation paper's Figure 4, with the network vertices; for the
 demo faces also the cohort's own anatomical labels and the agreement between the two.
 
-    .venv/bin/python scripts/render_regions.py [--out docs/regions]
+    .venv/bin/python scripts/render_regions.py [--out docs/regions] [--layout fit.json]
+
+--layout: a RegionLayout as JSON (its fields), or the output of scripts/fit_region_layout.py
+--json (its "fitted" layout); default RegionLayout().
 
 Dev tool (matplotlib, the CT needs scikit-image); uses scripts/render_cohort.py's drawing.
 """
@@ -11,6 +14,7 @@ Dev tool (matplotlib, the CT needs scikit-image); uses scripts/render_cohort.py'
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -31,17 +35,26 @@ from cfr_addon.engine.mesh import TriMesh  # noqa: E402
 from cfr_addon.engine.regions import (  # noqa: E402
     REGION_COLORS,
     REGIONS,
+    RegionLayout,
     network_regions,
     vertex_regions,
 )
 
 
-def labelled(mesh: TriMesh, smoothing_mm: float | None = None):
+def labelled(mesh: TriMesh, smoothing_mm: float | None = None,
+             layout: RegionLayout | None = None):
     """Automatic vertex labels on the analysed face, network points and their labels."""
     a = analyse_face(mesh, smoothing_mm=smoothing_mm)
-    lab = vertex_regions(a.mesh, a.field, a.network.tangent, a.scale_mm)
-    nl = network_regions(a.network.angles, a.network.radii, a.scale_mm)
+    lab = vertex_regions(a.mesh, a.field, a.network.tangent, a.scale_mm, layout)
+    nl = network_regions(a.network.angles, a.network.radii, a.scale_mm, layout)
     return a, lab, nl
+
+
+def read_layout(path: Path) -> RegionLayout:
+    """A RegionLayout from JSON: its fields, or fit_region_layout.py's output."""
+    d = json.loads(path.read_text())
+    d = d["layouts"]["fitted"] if "layouts" in d else d
+    return RegionLayout(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 def colours(lab: np.ndarray) -> np.ndarray:
@@ -67,12 +80,14 @@ def legend(fig):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "regions")
+    ap.add_argument("--layout", type=Path, default=None, help="RegionLayout JSON")
     a = ap.parse_args(argv)
+    layout = None if a.layout is None else read_layout(a.layout)
     a.out.mkdir(parents=True, exist_ok=True)
 
     from tests.support.ct import ct_skin
 
-    ct, lab, nl = labelled(ct_skin(2), smoothing_mm=6.0)
+    ct, lab, nl = labelled(ct_skin(2), smoothing_mm=6.0, layout=layout)
     fig, axs = plt.subplots(1, 2, figsize=(11, 6), dpi=100)
     pts = ct.network.xyz.reshape(-1, 3)
     panel(axs[0], ct.mesh, lab, 0.0, "real CT face: automatic regions, network vertices", pts,
@@ -88,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     cohort = demo_cohort(4, seed=0)
     for i in range(2):  # two demo subjects
         face = cohort.face(i)
-        an, lab, nl = labelled(face)
+        an, lab, nl = labelled(face, layout=layout)
         truth = np.asarray(cohort.regions)[an.setup.vertex_map]
         area = an.mesh.vertex_areas
         ok = truth >= 0

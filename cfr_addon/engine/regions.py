@@ -2,12 +2,14 @@
 cheeks, chin.
 
 Automatic labels come from geodesic polar coordinates around the nose tip: the angle
-theta of the geodesic from the tip (0 toward the mid-brow point, counter-clockwise as a
-viewer facing the subject sees it, as in `network`) and the geodesic radius rho in units of
-the face's own size S = geodesic distance from the nose tip to the mid-brow point (about
-55-65 mm on adults). The layout below was set by looking at labelled real and synthetic
-faces (docs/regions.md and its pictures). User labels (Blender's CFR_* vertex groups) can
-replace them per vertex.
+theta of the geodesic through a point (0 toward the mid-brow point, counter-clockwise as a
+viewer facing the subject sees it, as in `network`; measured in the tip's tangent plane
+where the geodesic crosses an outer iso-geodesic, as the network aims its geodesics, see
+`vertex_angles`) and the geodesic radius rho in units of the face's own size S = geodesic
+distance from the nose tip to the mid-brow point (60-90 mm on the demo faces, 72 mm on the
+CT). The layout's thresholds were fitted to the demo cohort's anatomical labels and checked
+on the real CT face (scripts/fit_region_layout.py, docs/regions.md and its pictures). User
+labels (Blender's CFR_* vertex groups) can replace them per vertex.
 """
 
 from __future__ import annotations
@@ -42,19 +44,21 @@ class RegionLayout:
     """Region boundaries in geodesic polar coordinates (angles in degrees, |theta| so the
     layout is left-right symmetric; radii in units of S, the tip-to-mid-brow distance).
 
-    Rules, first match wins: nose, eyes, forehead, mouth, chin, else cheeks.
+    Rules, first match wins: nose, eyes, forehead, mouth, chin, else cheeks. Defaults:
+    fitted to the demo cohort's labels (scripts/fit_region_layout.py, docs/regions.md).
     """
 
-    nose_radius: float = 0.42          # around the tip (alae, columella, tip)
-    nose_bridge_width: float = 0.16    # the bridge runs up toward the mid-brow point, this
-    nose_bridge_radius: float = 0.85   # half-wide (x S), until just below the nasion
-    eyes_angle: tuple[float, float] = (18.0, 75.0)
-    eyes_radius: tuple[float, float] = (0.55, 1.15)
-    forehead_radius: float = 0.85      # from the nasion up, within the forehead angle
-    forehead_angle: float = 70.0
-    mouth_angle: float = 55.0          # measured from straight down (theta = 180)
+    nose_radius: float = 0.38          # around the tip (alae, columella, tip)
+    nose_bridge_width: float = 0.34    # the bridge and side walls run up toward the mid-brow
+    nose_bridge_radius: float = 0.71   # point, this half-wide (x S), up to the forehead
+    eyes_angle: tuple[float, float] = (34.0, 61.0)
+    eyes_radius: tuple[float, float] = (0.55, 1.05)
+    forehead_radius: float = 0.71      # from the top of the bridge up, within the angle,
+    forehead_angle: float = 80.0       # and above a level line: rho * cos(theta) >= height
+    forehead_height: float = 0.71      # (laterally that is the brows, then the temples)
+    mouth_angle: float = 44.0          # measured from straight down (theta = 180)
     mouth_radius: tuple[float, float] = (0.3, 0.95)
-    chin_angle: float = 45.0           # from straight down
+    chin_angle: float = 26.0           # from straight down
     chin_radius: float = 0.95
 
     def label(self, theta_deg: np.ndarray, rho: np.ndarray) -> np.ndarray:
@@ -66,12 +70,13 @@ class RegionLayout:
             (CHIN, (down <= self.chin_angle) & (rho >= self.chin_radius)),
             (MOUTH, (down <= self.mouth_angle) & (rho >= self.mouth_radius[0])
              & (rho < self.mouth_radius[1])),
-            (FOREHEAD, (a <= self.forehead_angle) & (rho >= self.forehead_radius)),
+            (FOREHEAD, (a <= self.forehead_angle) & (rho >= self.forehead_radius)
+             & (rho * np.cos(np.radians(a)) >= self.forehead_height)),
             (EYES, (a >= self.eyes_angle[0]) & (a <= self.eyes_angle[1])
              & (rho >= self.eyes_radius[0]) & (rho < self.eyes_radius[1])),
             (NOSE, (rho < self.nose_radius)
              | ((a < 90) & (rho * np.sin(np.radians(a)) <= self.nose_bridge_width)
-                & (rho < self.nose_bridge_radius))),
+                & (rho * np.cos(np.radians(a)) < self.nose_bridge_radius))),
         ]
         for region, mask in rules:  # later rules take precedence
             out[mask] = region
@@ -101,16 +106,28 @@ def path_angle(paths: list[GeodesicPath], origin: np.ndarray, basis: np.ndarray,
 
 
 def vertex_angles(mesh: TriMesh, field: DistanceField, basis: np.ndarray,
-                  n_rays: int = 120) -> np.ndarray:
+                  n_rays: int = 120, at_distance: float | None = None) -> np.ndarray:
     """(V,) geodesic polar angle (degrees) of every mesh vertex, without tracing a path to
     every vertex: paths are traced from `n_rays` points spread along the outer boundary, the
-    angle at which each leaves the source is measured, and each vertex takes the angle of
-    the two paths nearest to it, weighted by distance. NaN where the distance is infinite."""
+    tangent-plane angle (basis rows e1, e2, n) of each path is measured where it crosses
+    the geodesic distance `at_distance` mm from the source, and each vertex takes the angle
+    of the two paths nearest to it, weighted by distance. NaN where the distance is
+    infinite.
+
+    The default at_distance is d_min, the least distance to the outer boundary: that is
+    where the evaluation network aims its geodesics (`network.geodesic_network`), so a
+    vertex on network geodesic i gets that geodesic's angle and vertex labels agree with
+    `network_regions`. A small at_distance (a few edge lengths) gives instead the direction
+    in which each path leaves the tip; those cluster in a few directions around the nose
+    (paths from the rim merge on the way in), so it is a poorer coordinate."""
     loop = mesh.outer_boundary
     start = loop[np.linspace(0, loop.size, min(n_rays, loop.size), endpoint=False).astype(int)]
     paths = PathTracer(mesh, field).trace(SurfacePoints.at_vertices(mesh, start))
     origin = field.sources.xyz(mesh)[0]
-    ang = path_angle(paths, origin, basis, 4.0 * mesh.mean_edge_length)
+    at = float(field.values[loop].min()) if at_distance is None else float(at_distance)
+    far = np.array([p.points_at(mesh, np.array([at]))[0][0] for p in paths])
+    d = (far - origin) @ basis[:2].T
+    ang = np.arctan2(d[:, 1], d[:, 0])
     pts = np.vstack([p.xyz for p in paths])
     owner = np.repeat(np.arange(len(paths)), [len(p.xyz) for p in paths])
     k = min(24, len(pts))
@@ -135,7 +152,8 @@ def vertex_regions(mesh: TriMesh, field: DistanceField, basis: np.ndarray, scale
     """(V,) automatic labels of mesh vertices (UNLABELLED where the distance is infinite).
     basis: the network's tangent frame at the nose tip; scale: tip-to-mid-brow distance."""
     layout = RegionLayout() if layout is None else layout
-    theta = vertex_angles(mesh, field, basis)
+    d_min = float(field.values[mesh.outer_boundary].min())
+    theta = vertex_angles(mesh, field, basis, at_distance=max(d_min, scale))
     lab = layout.label(np.nan_to_num(theta), field.values / scale)
     lab[~np.isfinite(field.values)] = UNLABELLED
     return lab
