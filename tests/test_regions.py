@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 
+from cfr_addon.engine.cohort import demo_cohort
+from cfr_addon.engine.evaluation import analyse_face
 from cfr_addon.engine.geodesic import HeatGeodesics
 from cfr_addon.engine.mesh import submesh
 from cfr_addon.engine.network import geodesic_network
@@ -84,3 +86,39 @@ def test_user_labels_transfer_with_fallback():
                                                                [CHIN, FOREHEAD]]
     with pytest.raises(ValueError, match=str(len(REGIONS))):
         labels_from_weights(np.zeros((3, 5)))
+
+
+@pytest.fixture(scope="module")
+def demo_labelled():
+    """Three small demo faces: analysis, automatic vertex labels, cohort labels, areas."""
+    c = demo_cohort(3, seed=1, resolution=3.0)
+    out = []
+    for i in range(3):
+        a = analyse_face(c.face(i))
+        lab = vertex_regions(a.mesh, a.field, a.network.tangent, a.scale_mm)
+        truth = np.asarray(c.regions)[a.setup.vertex_map]
+        out.append((a, lab, truth, a.mesh.vertex_areas))
+    return out
+
+
+def test_automatic_labels_agree_with_the_demo_cohorts_anatomical_labels(demo_labelled):
+    # docs/regions.md, scripts/fit_region_layout.py: on held-out faces (seed 0) 90.6 % of
+    # the area is labelled alike and the eyes' IoU is 0.74 (these faces: 92 %, 0.80)
+    lab = np.concatenate([x[1] for x in demo_labelled])
+    truth = np.concatenate([x[2] for x in demo_labelled])
+    area = np.concatenate([x[3] for x in demo_labelled])
+    ok = truth >= 0
+    lab, truth, area = lab[ok], truth[ok], area[ok]
+    assert area[lab == truth].sum() / area.sum() >= 0.906 - 0.05
+    eyes_i = area[(lab == EYES) & (truth == EYES)].sum()
+    eyes_u = area[(lab == EYES) | (truth == EYES)].sum()
+    assert eyes_i / eyes_u >= 0.74 - 0.08
+
+
+def test_vertex_labels_match_network_labels_on_faces(demo_labelled):
+    # theta is measured where the paths cross the network's outer iso-geodesic, so a network
+    # vertex's nearest mesh vertex mostly gets the network's own label (97 %; measuring where
+    # the paths leave the tip gave 83-89 %)
+    for a, lab, _, _ in demo_labelled:
+        nl = network_regions(a.network.angles, a.network.radii, a.scale_mm)
+        assert (lab[a.network.vertex] == nl).mean() > 0.93
