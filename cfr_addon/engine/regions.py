@@ -150,7 +150,12 @@ def vertex_angles(mesh: TriMesh, field: DistanceField, basis: np.ndarray,
 def vertex_regions(mesh: TriMesh, field: DistanceField, basis: np.ndarray, scale: float,
                    layout: RegionLayout | None = None) -> np.ndarray:
     """(V,) automatic labels of mesh vertices (UNLABELLED where the distance is infinite).
-    basis: the network's tangent frame at the nose tip; scale: tip-to-mid-brow distance."""
+    basis: the network's tangent frame at the nose tip; scale: tip-to-mid-brow distance.
+
+    theta is measured at max(d_min, scale): at the network's outer iso-geodesic, so vertex
+    and network labels agree, unless the rim is nearer than the mid-brow point (a face cut
+    below the nose, like the CT), where paths to the whole forehead still run over the nasal
+    root; there at the mid-brow iso-geodesic."""
     layout = RegionLayout() if layout is None else layout
     d_min = float(field.values[mesh.outer_boundary].min())
     theta = vertex_angles(mesh, field, basis, at_distance=max(d_min, scale))
