@@ -206,7 +206,10 @@ def test_many_sources_from_one_factorisation(monkeypatch):
             made.append(1)
             super().__init__(*a, **k)
 
+    from cfr_addon.engine import linsolve
+
     monkeypatch.setattr(geodesic, "SPDFactor", Counting)
+    monkeypatch.setattr(linsolve, "SPDFactor", Counting)  # the pair in factor_together
     mesh = jittered_face(spacing=4.0)
     solver = HeatGeodesics(mesh, boundary="neumann")
     assert len(made) == 2  # heat and Poisson
@@ -279,6 +282,18 @@ def test_degenerate_and_obtuse_triangles_stay_finite():
         exact = np.linalg.norm(v[: g.n_vertices] - v[0], axis=1)
         assert rel_errors(d[: g.n_vertices], exact, g).mean() < 2 * BAR, cap
         assert d[n] == pytest.approx(d[f[900, 0]] + 1e-3, abs=1e-9)
+
+
+@pytest.mark.parametrize("cores", [1, 2])
+def test_factoring_together_in_threads_gives_the_same_distances(monkeypatch, cores):
+    from cfr_addon.engine import linsolve
+
+    mesh = jittered_face(spacing=3.0)
+    monkeypatch.setattr(linsolve, "_cores", lambda: 1)
+    one = HeatGeodesics(mesh).distance(123)
+    monkeypatch.setattr(linsolve, "_cores", lambda: cores)
+    again = HeatGeodesics(mesh).distance(123)
+    assert np.allclose(again, one, rtol=1e-9, atol=1e-9)
 
 
 def test_solver_backends_agree(monkeypatch):

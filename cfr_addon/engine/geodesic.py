@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
-from .linsolve import SPDFactor
+from .linsolve import SPDFactor, factor_together
 from .mesh import MeshError, SurfacePoints, TriMesh
 from .operators import (
     MAX_COT,
@@ -114,11 +114,9 @@ class HeatGeodesics:
         pin = sp.diags(self._inert.astype(np.float64))  # their rows of L are empty already
         self._grads = barycentric_gradients(mesh)
         heat = (sp.diags(mass) + self.t * L + pin).tocsc()
-        self._heat = SPDFactor(heat)
-
         eps = _POISSON_EPS / mesh.total_area
-        self._poisson = SPDFactor((L + sp.diags(eps * mass) + pin).tocsc(),
-                                  order=self._heat.order)
+        poisson = (L + sp.diags(eps * mass) + pin).tocsc()
+        self._heat, self._poisson = factor_together([heat, poisson])
 
         self._interior: np.ndarray | None = None
         self._heat_d: SPDFactor | None = None
@@ -132,7 +130,8 @@ class HeatGeodesics:
                 local[interior] = np.arange(interior.size)
                 order = local[order]
                 order = order[order >= 0]
-            self._heat_d = SPDFactor(heat.tocsr()[interior][:, interior], order=order)
+            self._heat_d = SPDFactor(heat.tocsr()[interior][:, interior], order=order,
+                                     backend=self._heat.backend)
         self._component = mesh.vertex_component
         self._last: tuple[np.ndarray, np.ndarray, DistanceField] | None = None
 
