@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from .geodesic import DistanceField
 from .mesh import SurfacePoints, TriMesh
-from .tracing import GeodesicPath, PathTracer
+from .tracing import PathTracer
 
 REGIONS = ("forehead", "eyes", "nose", "mouth", "cheeks", "chin")
 FOREHEAD, EYES, NOSE, MOUTH, CHEEKS, CHIN = range(6)
@@ -90,19 +90,6 @@ def network_regions(angles: np.ndarray, radii: np.ndarray, scale: float,
     layout = RegionLayout() if layout is None else layout
     th, r = np.meshgrid(np.degrees(angles), np.asarray(radii) / scale, indexing="ij")
     return layout.label(th, r)
-
-
-def path_angle(paths: list[GeodesicPath], origin: np.ndarray, basis: np.ndarray,
-               radius: float) -> np.ndarray:
-    """(K,) angle (radians) at which each path leaves the source: the direction, in the
-    tangent plane (basis rows e1, e2, n), of its first point `radius` mm out."""
-    out = np.empty(len(paths))
-    for i, p in enumerate(paths):  # one iteration per path
-        k = np.flatnonzero(p.distance >= radius)
-        q = p.xyz[k[-1]] if k.size else p.xyz[0]
-        d = (q - origin) @ basis[:2].T
-        out[i] = np.arctan2(d[1], d[0])
-    return out
 
 
 def vertex_angles(mesh: TriMesh, field: DistanceField, basis: np.ndarray,
