@@ -236,6 +236,8 @@ def test_jobs_shards_and_merge(demo, batch_dir, tmp_path):
     rec = records(par)
     assert sorted(rec) == ["corrupt", "demo012_skull", "demo013_skull"]
     assert len({v["pid"] for v in rec.values()}) == 2  # two processes did the work
+    overall = [ln for ln in r.stdout.splitlines() if "/3 all]" in ln]
+    assert len(overall) == 3 and overall[-1].startswith("[3/3 all]"), r.stdout
     assert json.loads((par / "report.json").read_text())["n_ok"] == 2
 
     # two scheduler tasks into two folders, then one report

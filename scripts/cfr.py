@@ -924,10 +924,12 @@ def run_batch(args: argparse.Namespace, command: str, cases: list[batch.Case], p
 
     if args.jobs > 1 and not args.worker and not args.shard:
         n = min(args.jobs, len(cases))
-        print(f"{len(cases)} cases in {n} worker processes (each prints its own progress)",
-              flush=True)
+        print(f"{len(cases)} cases in {n} worker processes (each prints its own progress; "
+              "the 'all' lines count over every worker)", flush=True)
+        watch = batch.watch_records(out, [c.id for c in plan.todo], time.time(),
+                                    batch.Progress(len(plan.todo), label="all"))
         codes = batch.run_workers(batch.worker_commands(launcher(), argv, n),
-                                  env=batch.worker_env(n))
+                                  env=batch.worker_env(n), poll=watch)
         bad = [k for k, c in enumerate(codes) if c not in (0, 1)]
         if bad:
             print(f"error: worker(s) {bad} stopped with exit codes "

@@ -373,3 +373,31 @@ def test_stl_cohort_reads_in_one_topology_and_damage_is_named(tmp_path):
     (tmp_path / "p.ply").write_bytes(data[: len(data) // 2])
     with pytest.raises(MeshError, match=r"p\.ply is unreadable .*truncated"):
         read_mesh(tmp_path / "p.ply")
+
+
+def test_watch_records_prints_one_line_per_case_finished_since_the_start(tmp_path):
+    import io
+    import os
+
+    stream = io.StringIO()
+    t = [0.0]
+    prog = batch.Progress(3, label="all", stream=stream, clock=lambda: t[0])
+    old = batch.write_json_atomic(batch.record_path(tmp_path, "b"),
+                                  {"id": "b", "status": "ok", "finished": 10.0})
+    os.utime(old, (10.0, 10.0))  # an earlier run's record: not counted
+    since = 100.0
+    poll = batch.watch_records(tmp_path, ["a", "b", "c"], since, prog)
+    poll()
+    assert stream.getvalue() == ""
+    batch.write_json_atomic(batch.record_path(tmp_path, "a"),
+                            {"id": "a", "status": "ok", "seconds": 2.0, "finished": 1e12})
+    t[0] = 10.0
+    poll()
+    poll()  # reported once
+    batch.write_json_atomic(batch.record_path(tmp_path, "b"),
+                            {"id": "b", "status": "failed", "seconds": 1.0, "finished": 1e12})
+    t[0] = 20.0
+    poll()
+    lines = stream.getvalue().splitlines()
+    assert lines == ["[1/3 all] a: ok (2.0 s) | elapsed 0:10 | ETA 0:20",
+                     "[2/3 all] b: failed (1.0 s) | elapsed 0:20 | ETA 0:10"]

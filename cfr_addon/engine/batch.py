@@ -323,8 +323,41 @@ def worker_env(n_jobs: int, env: dict | None = None) -> dict:
 
 
 def run_workers(commands: Sequence[Sequence[str]], env: dict | None = None,
-                cwd: str | Path | None = None) -> list[int]:
+                cwd: str | Path | None = None, poll: Callable[[], None] | None = None,
+                interval: float = 1.0) -> list[int]:
     """Start every command at once and wait for all; their output goes to ours. Returns
-    the exit codes in order."""
+    the exit codes in order. poll: called every `interval` seconds while they run, and once
+    after (e.g. `watch_records`, for a progress line over all workers)."""
     procs = [subprocess.Popen(list(c), env=env, cwd=cwd) for c in commands]
-    return [p.wait() for p in procs]
+    if poll is None:
+        return [p.wait() for p in procs]
+    while any(p.poll() is None for p in procs):  # a few workers, once a second
+        poll()
+        time.sleep(interval)
+    poll()
+    return [p.returncode for p in procs]
+
+
+def watch_records(out_dir: str | Path, case_ids: Sequence[str], since: float,
+                  progress: Progress) -> Callable[[], None]:
+    """A poll for `run_workers`: each call prints the progress line (`progress`, one per
+    case, so the count, elapsed time and ETA cover every worker) of the cases among
+    `case_ids` whose record was written at or after `since` (time.time()) and was not
+    reported yet."""
+    pending = list(case_ids)
+
+    def poll() -> None:
+        for case_id in list(pending):  # the cases still running: a stat() each
+            path = record_path(out_dir, case_id)
+            try:
+                if path.stat().st_mtime < since:
+                    continue  # an earlier run's record, not yet redone
+            except OSError:
+                continue  # not finished
+            rec = read_record(path)
+            if rec is None or float(rec.get("finished", 0.0)) < since:
+                continue
+            pending.remove(case_id)
+            progress.line(case_id, str(rec.get("status", "?")),
+                          float(rec.get("seconds", 0.0)))
+    return poll
