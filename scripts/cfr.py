@@ -419,6 +419,18 @@ def paint_face(obj, mesh: TriMesh, analysis, lay: dict) -> None:
     net.hide_render = True
 
 
+def paint_evaluation(obj, mesh: TriMesh, ev, original_name: str,
+                     a: argparse.Namespace) -> None:
+    """Write an evaluation's layers (deviation, similarity, regions) on the reconstruction's
+    object, its per-vertex values mapped back from the analysed mesh to `mesh`, the input."""
+    rs = ev.reconstruction.setup
+    dev = prepared_to_input(ev.deviation.signed_mm, rs.vertex_map, mesh, rs.mesh, np.nan)
+    vlab = prepared_to_input(ev.vertex_labels, rs.vertex_map, mesh, rs.mesh,
+                             UNLABELLED).astype(np.int64)
+    layers.write_evaluation(obj, ev, dev, vlab, original_name, a.deviation_range_mm,
+                            a.similarity_floor)
+
+
 def save_blend(path: Path) -> Path:
     """Save the scene as `path`, replacing an earlier file without leaving Blender's
     `.blend1` backup of it beside (the case's folder holds this run's files only)."""
@@ -724,12 +736,7 @@ def reconstruct_case(case: batch.Case, ctx: Context) -> dict:
     if ev is not None:
         move_to(orig_obj, coll["Original"])
         paint_face(orig_obj, original, orig_an, face_layers(orig_an, original))
-        rs = ev.reconstruction.setup
-        dev = prepared_to_input(ev.deviation.signed_mm, rs.vertex_map, face, rs.mesh, np.nan)
-        vlab = prepared_to_input(ev.vertex_labels, rs.vertex_map, face, rs.mesh,
-                                 UNLABELLED).astype(np.int64)
-        layers.write_evaluation(recon, ev, dev, vlab, orig_obj.name, a.deviation_range_mm,
-                                a.similarity_floor)
+        paint_evaluation(recon, face, ev, orig_obj.name, a)
         for o in (orig_obj, *orig_obj.children):  # in place under the reconstruction:
             o.hide_set(True)                       # shown by its eye icon
     recon["cfr_case"] = json.dumps(R.jsonable(result))
@@ -779,12 +786,7 @@ def evaluate_case(case: batch.Case, ctx: Context) -> dict:
     case_dir.mkdir(parents=True, exist_ok=True)
     paint_face(orig_obj, orig, ev.original, face_layers(ev.original, orig))
     paint_face(recon_obj, recon, ev.reconstruction, face_layers(ev.reconstruction, recon))
-    rs = ev.reconstruction.setup
-    dev = prepared_to_input(ev.deviation.signed_mm, rs.vertex_map, recon, rs.mesh, np.nan)
-    vlab = prepared_to_input(ev.vertex_labels, rs.vertex_map, recon, rs.mesh,
-                             UNLABELLED).astype(np.int64)
-    layers.write_evaluation(recon_obj, ev, dev, vlab, orig_obj.name, a.deviation_range_mm,
-                            a.similarity_floor)
+    paint_evaluation(recon_obj, recon, ev, orig_obj.name, a)
     recon_obj["cfr_units"] = a.units
     blend = save_blend(case_dir / f"{case.id}.blend")
     outputs["blend"] = str(blend.relative_to(ctx.out))
