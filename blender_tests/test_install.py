@@ -1,7 +1,7 @@
 """The built extension zips: their contents, and the Linux zip installed into the bpy module.
 
 The installed add-on then runs its own operators (Face Setup, Build Network, Shape Index,
-Train, Reconstruct: scipy, cholespy and scikit-learn) on a small SYNTHETIC demo cohort.
+Train, Reconstruct: scipy, cvxopt and scikit-learn) on a small SYNTHETIC demo cohort.
 
 The install runs in a subprocess of the Blender venv's Python, because Blender reads its user
 directories (BLENDER_USER_RESOURCES, BLENDER_USER_EXTENSIONS) when bpy is first imported and
@@ -65,7 +65,9 @@ def test_zip_holds_its_wheels_and_nothing_stray(built, platform, python):
     wheels = [be.Wheel.parse(n.removeprefix("wheels/")) for n in names if n.endswith(".whl")]
     bundled = {w.name for w in wheels}
     # every requested wheel, each dependency they declare, and never numpy
-    assert {name for name, _ in be.read_requirements()} <= bundled
+    wanted = {name for name, _ in be.requirements_for(platform, python, be.read_requirements())}
+    assert wanted <= bundled
+    assert ("cvxopt" in bundled) == (not platform.startswith("macos") or python == "3.11")
     assert "numpy" not in bundled
     assert len(bundled) == len(wheels), "one wheel per distribution"
     with zipfile.ZipFile(result.zip_path) as zf:
@@ -76,7 +78,9 @@ def test_zip_holds_its_wheels_and_nothing_stray(built, platform, python):
                 assert be.wheel_dependencies(fh) <= bundled | {"numpy"}, w.filename
     # the compiled ones really are for this platform's OS
     tag = {"linux": "manylinux", "windows": "win_", "macos": "macosx_"}[platform.split("-")[0]]
-    for name in ("scipy", "scikit_learn", "cholespy"):
+    for name in ("scipy", "scikit_learn", "cholespy", "cvxopt"):
+        if name not in bundled:
+            continue
         (w,) = [w for w in wheels if w.name == name]
         assert tag in w.platform, w.filename
     # manifest written for this platform and its Blender range
@@ -206,7 +210,7 @@ ops = {}
 face = convert.trimesh_to_object("Face", cohort.face(6))
 make_active(face)
 ops["face_setup"] = run("face_setup")
-ops["build_network"] = run("build_network")  # heat geodesics: scipy + cholespy
+ops["build_network"] = run("build_network")  # heat geodesics: scipy + cvxopt
 ops["shape_index"] = run("shape_index")  # curvature: scipy
 si = convert.get_float_attribute(face.data, "cfr_shape_index")
 dist = convert.get_float_attribute(face.data, "cfr_geodesic_distance")
@@ -222,7 +226,7 @@ if rec is not None:
     got = convert.object_to_trimesh(rec).vertices
     rec_err = float(np.linalg.norm(got - cohort.face(6).vertices, axis=1).mean())
     unc = convert.get_float_attribute(rec.data, "cfr_uncertainty_mm")
-mods = ("scipy", "sklearn", "cholespy", "joblib", "threadpoolctl")
+mods = ("scipy", "sklearn", "cvxopt", "cholespy", "joblib", "threadpoolctl")
 print("RESULT " + json.dumps({
     "blender": list(bpy.app.version),
     "python": list(sys.version_info[:2]),
@@ -284,7 +288,7 @@ def test_linux_zip_installs_and_runs_on_its_own_wheels(built, python, tmp_path):
     assert res["import_errors"] == {} and res["n_modules"] > 10
     for name, file in res["modules"].items():
         assert Path(file).resolve().is_relative_to(site), f"{name} loaded from {file}"
-    assert res["backend"] == "cholmod"  # cholespy's CHOLMOD from the bundled wheel
+    assert res["backend"] == "cvxopt"  # CHOLMOD from the bundled cvxopt wheel
     # the installed add-on's operators ran on those wheels
     assert res["ops"] == {op: ["FINISHED"] for op in
                           ("face_setup", "build_network", "shape_index", "train_model",

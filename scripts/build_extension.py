@@ -48,6 +48,12 @@ REQUIREMENTS = ROOT / "requirements" / "extension.txt"
 FALLBACK_PINS = ROOT / "requirements" / "blender.txt"
 # What Blender itself provides to extensions; never bundled.
 PROVIDED_BY_BLENDER = frozenset({"numpy"})
+# Optional accelerators without a wheel for some (platform, Python): those zips go without
+# them and the engine falls back (linsolve: cvxopt -> cholespy -> SuperLU). cvxopt 1.3.2 has
+# no macOS wheels for Python 3.13.
+NO_WHEEL: dict[str, frozenset[tuple[str, str]]] = {
+    "cvxopt": frozenset({("macos-arm64", "3.13"), ("macos-x64", "3.13")}),
+}
 
 # Blender platform -> pip platform tags. pip expands a macOS tag to older macOS versions by
 # itself; the manylinux tags are listed because pip does not expand manylinux_2_28.
@@ -168,6 +174,12 @@ def read_requirements(path: Path = REQUIREMENTS) -> list[tuple[str, str]]:
     if PROVIDED_BY_BLENDER & pins.keys():
         raise SystemExit(f"{path}: numpy must not be bundled, Blender ships its own")
     return sorted(pins.items())
+
+
+def requirements_for(platform: str, python: str,
+                     reqs: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The pins that have a wheel for this platform and Python (see NO_WHEEL)."""
+    return [(n, v) for n, v in reqs if (platform, python) not in NO_WHEEL.get(n, ())]
 
 
 def wheel_dependencies(wheel: Path | BinaryIO) -> set[str]:
@@ -397,7 +409,7 @@ def build_variant(platform: str, python: str, out_dir: Path, stage_root: Path,
                   reqs: list[tuple[str, str]]) -> BuildResult:
     """Download, stage, build, validate and check the zip for one platform and Python."""
     variant = VARIANTS[python]
-    wheels, warnings = resolve_bundle(platform, python, reqs)
+    wheels, warnings = resolve_bundle(platform, python, requirements_for(platform, python, reqs))
     for w in dict.fromkeys(warnings):
         if w not in _WARNED:
             _WARNED.add(w)

@@ -298,14 +298,16 @@ def test_factoring_together_in_threads_gives_the_same_distances(monkeypatch, cor
 
 def test_solver_backends_agree(monkeypatch):
     pytest.importorskip("cholespy")
+    pytest.importorskip("cvxopt")
     mesh = jittered_face(spacing=3.0)
     out = {}
-    for name in ("scipy", "cholmod"):
+    for name in ("scipy", "cholespy", "cvxopt"):
         monkeypatch.setenv("CFR_SOLVER", name)
         solver = HeatGeodesics(mesh, boundary="average")
         out[solver.backend] = solver.distance(123)
-    assert set(out) == {"superlu", "cholmod"}
-    assert np.allclose(out["superlu"], out["cholmod"], rtol=1e-8, atol=1e-8)
+    assert set(out) == {"superlu", "cholespy", "cvxopt"}
+    for name in ("cholespy", "cvxopt"):
+        assert np.allclose(out["superlu"], out[name], rtol=1e-8, atol=1e-8)
 
 
 def test_underflow_is_counted_on_a_very_long_strip():

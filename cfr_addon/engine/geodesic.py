@@ -137,7 +137,7 @@ class HeatGeodesics:
 
     @property
     def backend(self) -> str:
-        """Sparse solver in use: 'cholmod' or 'superlu'."""
+        """Sparse solver in use: 'cvxopt', 'cholespy' or 'superlu' (see linsolve)."""
         return self._heat.backend
 
     # ----------------------------------------------------------------- public

@@ -1,23 +1,28 @@
 """Factor a sparse symmetric positive-definite matrix once, then solve many right-hand sides.
 
-Two backends, chosen per matrix size by measurement (docs/geodesics.md, "Solvers"):
+Three backends, the fastest available chosen (docs/geodesics.md, "Solvers"):
+- "cvxopt": CHOLMOD's supernodal Cholesky (AMD ordering, optimised BLAS) through cvxopt,
+  bundled with the extension where a wheel exists (all four platforms on Python 3.11; not
+  macOS on 3.13). The fastest at every size measured: 0.11 s per factorisation at 42k
+  unknowns against SuperLU's 0.29 s, 0.56 s at 166k against CHOLMOD-via-cholespy's 2.4 s
+  (2 cores, open CT faces). It holds the GIL, so several matrices are factored one after
+  the other. A matrix it finds not positive definite in floating point falls back to SuperLU.
 - "superlu" (scipy): SuperLU in symmetric mode (minimum degree on A + A^T, no pivoting, which
-  is stable for SPD matrices). Fastest here below 10^5 unknowns, and its ordering can be
-  handed to a second matrix with the same pattern (the heat method's two matrices), which
-  then skips the ordering step.
-- "cholmod" (cholespy, bundled with the extension): CHOLMOD with its own ordering; about half
-  the memory of SuperLU and faster on large meshes (1.3 s vs 1.4 s at 173k, 8.8 s / 1.3 GB at
+  is stable for SPD matrices). Without cvxopt, fastest below 10^5 unknowns, and its ordering
+  can be handed to a second matrix with the same pattern, which then skips the ordering.
+- "cholespy": CHOLMOD with reference BLAS through cholespy (wheels everywhere): without
+  cvxopt, about half the memory of SuperLU and faster on large meshes (8.8 s / 1.3 GB at
   690k, where SuperLU ran out of time and memory).
 
 Several matrices at once (`factor_together`, e.g. the heat method's two): SuperLU releases
-the GIL while it factors (its error state is per thread), so on a machine with more than one
-core they are factored in threads, which also moves the crossover with CHOLMOD (cholespy
-holds the GIL) up to SUPERLU_PAIR_MAX_N: two factorisations in 0.22 s instead of 0.28 s at
-42k unknowns, 1.9 s instead of CHOLMOD's 2.55 s at 166k (open CT faces, 2 cores).
+the GIL while it factors, so on a machine with more than one core they are factored in
+threads, which moves its crossover with cholespy (which holds the GIL) up to
+SUPERLU_PAIR_MAX_N.
 
-Set the environment variable CFR_SOLVER to "scipy" or "cholmod" to force a backend (read when
-each factor is made); "auto" or unset chooses by size. Without cholespy, "superlu" is used
-throughout (with COLAMD ordering above SUPERLU_PAIR_MAX_N, where minimum degree degrades).
+Set the environment variable CFR_SOLVER to "scipy", "cholespy" or "cvxopt" to force a backend
+(read when each factor is made); "auto" or unset chooses. Without cvxopt and cholespy,
+"superlu" is used throughout (with COLAMD ordering above SUPERLU_PAIR_MAX_N, where minimum
+degree degrades).
 """
 
 from __future__ import annotations
@@ -34,12 +39,19 @@ try:  # optional: falls back to scipy
 except ImportError:  # pragma: no cover - exercised when the wheel is missing
     _cholespy = None
 
-#: Up to this many unknowns SuperLU (symmetric mode) beats CHOLMOD here: 0.16 vs 0.26 s at
-#: 42k, 0.33 vs 0.55 s at 80k (open faces); CHOLMOD ahead at 121k (a closed head: 1.7 vs
-#: 1.0 s) and 166k (1.8 vs 1.4 s), with half the memory.
+try:  # optional: the fastest backend where its wheel exists
+    from cvxopt import cholmod as _cvx_cholmod
+    from cvxopt import matrix as _cvx_matrix
+    from cvxopt import spmatrix as _cvx_spmatrix
+except ImportError:  # pragma: no cover - exercised when the wheel is missing
+    _cvx_cholmod = None
+
+#: Without cvxopt: up to this many unknowns SuperLU (symmetric mode) beats cholespy: 0.16 vs
+#: 0.26 s at 42k, 0.33 vs 0.55 s at 80k (open faces); cholespy ahead at 121k (a closed head:
+#: 1.7 vs 1.0 s) and 166k (1.8 vs 1.4 s), with half the memory.
 SUPERLU_MAX_N = 100_000
-#: Up to this many unknowns, matrices factored together in threads use SuperLU: at 166k two
-#: take 1.9 s in two threads against 2.55 s for CHOLMOD one after the other. Above ~200k
+#: Without cvxopt: up to this many unknowns, matrices factored together in threads use
+#: SuperLU: at 166k two took 1.9 s in two threads against 2.55 s for cholespy in turn. Above ~200k
 #: minimum degree degrades (minutes and > 4 GB at 690k).
 SUPERLU_PAIR_MAX_N = 200_000
 
@@ -49,17 +61,22 @@ _SYMMETRIC = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True), panel
 
 
 def backend_name(n: int | None = None, threaded: bool = False) -> str:
-    """'cholmod' or 'superlu': what `SPDFactor` uses for an n x n matrix in this process
-    (n=None: for a large matrix); threaded: for matrices factored together in threads."""
+    """'cvxopt', 'cholespy' or 'superlu': what `SPDFactor` uses for an n x n matrix in this
+    process (n=None: for a large matrix); threaded: for matrices factored together in
+    threads (which only SuperLU can use)."""
     choice = os.environ.get("CFR_SOLVER", "auto").strip().lower()
-    if choice == "scipy" or _cholespy is None:
+    if choice == "scipy":
         return "superlu"
-    if choice == "cholmod":
-        return "cholmod"
+    if choice in ("cvxopt", "cholespy"):
+        return choice
     if choice not in ("", "auto"):
-        raise ValueError(f"CFR_SOLVER must be scipy, cholmod or auto, not {choice!r}")
+        raise ValueError(f"CFR_SOLVER must be scipy, cholespy, cvxopt or auto, not {choice!r}")
+    if _cvx_cholmod is not None:
+        return "cvxopt"
+    if _cholespy is None:
+        return "superlu"
     limit = SUPERLU_PAIR_MAX_N if threaded else SUPERLU_MAX_N
-    return "superlu" if n is not None and n <= limit else "cholmod"
+    return "superlu" if n is not None and n <= limit else "cholespy"
 
 
 def _cores() -> int:
@@ -73,7 +90,7 @@ def factor_together(matrices: list[sp.spmatrix]) -> list[SPDFactor]:
     """Factors of several sparse SPD matrices of one size and pattern (n, n), in order.
 
     With SuperLU and more than one core, in threads (each with its own ordering); else one
-    after the other, the later ones reusing the first one's elimination order."""
+    after the other (SuperLU: the later ones reusing the first one's elimination order)."""
     n = matrices[0].shape[0]
     threads = min(len(matrices), _cores())
     backend = backend_name(n, threaded=threads > 1)
@@ -88,8 +105,8 @@ class SPDFactor:
     """A factorisation of a sparse SPD matrix A (n, n); `solve` takes (n,) or (n, k).
 
     order: optional elimination order (n,) to reuse (see `order`), e.g. from a matrix with
-    the same pattern; used by the SuperLU backend, ignored by CHOLMOD (it orders itself).
-    backend: "superlu" or "cholmod" (default: `backend_name` for this size).
+    the same pattern; used by the SuperLU backend, ignored by the others (they order
+    themselves). backend: "cvxopt", "cholespy" or "superlu" (default: `backend_name`).
     """
 
     def __init__(self, a: sp.spmatrix, order: np.ndarray | None = None,
@@ -100,10 +117,17 @@ class SPDFactor:
             raise ValueError(f"matrix must be square, got {a.shape}")
         self.n = a.shape[0]
         self.backend = backend_name(self.n) if backend is None else backend
-        if self.backend == "cholmod" and _cholespy is None:
-            raise ValueError("the cholmod backend needs cholespy, which is not installed")
+        if self.backend == "cholespy" and _cholespy is None:
+            raise ValueError("the cholespy backend needs cholespy, which is not installed")
+        if self.backend == "cvxopt" and _cvx_cholmod is None:
+            raise ValueError("the cvxopt backend needs cvxopt, which is not installed")
         self._order: np.ndarray | None = None
-        if self.backend == "cholmod":
+        if self.backend == "cvxopt":
+            self._cvx = _cvxopt_factor(a)
+            if self._cvx is not None:
+                return
+            self.backend = "superlu"  # not positive definite in floating point
+        if self.backend == "cholespy":
             # cholespy sorts the arrays it is given in place: they are private copies here
             self._chol = _cholespy.CholeskySolverD(
                 self.n,
@@ -139,7 +163,11 @@ class SPDFactor:
         b = np.ascontiguousarray(b, dtype=np.float64)
         if b.shape[0] != self.n:
             raise ValueError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
-        if self.backend == "cholmod":
+        if self.backend == "cvxopt":
+            x = _cvx_matrix(b)  # a column-major copy, solved in place
+            _cvx_cholmod.solve(self._cvx, x)
+            return np.array(x).reshape(b.shape)
+        if self.backend == "cholespy":
             x = np.zeros_like(b)
             self._chol.solve(b, x)
             return x
@@ -150,3 +178,17 @@ class SPDFactor:
         x[p] = self._lu.solve(np.ascontiguousarray(b[p]))
         return x
 
+
+
+def _cvxopt_factor(a: sp.csc_matrix):
+    """CHOLMOD's factor of SPD `a` through cvxopt (its lower triangle is read), or None when
+    CHOLMOD finds `a` not positive definite in floating point."""
+    low = sp.tril(a, format="coo")
+    s = _cvx_spmatrix(_cvx_matrix(low.data), _cvx_matrix(low.row.astype(np.int64)),
+                      _cvx_matrix(low.col.astype(np.int64)), a.shape)
+    f = _cvx_cholmod.symbolic(s)
+    try:
+        _cvx_cholmod.numeric(s, f)
+    except ArithmeticError:
+        return None
+    return f
