@@ -6,7 +6,8 @@ Three backends, the fastest available chosen (docs/geodesics.md, "Solvers"):
   macOS on 3.13). The fastest at every size measured: 0.11 s per factorisation at 42k
   unknowns against SuperLU's 0.29 s, 0.56 s at 166k against CHOLMOD-via-cholespy's 2.4 s
   (2 cores, open CT faces). It holds the GIL, so several matrices are factored one after
-  the other. A matrix it finds not positive definite in floating point falls back to SuperLU.
+  the other, the later ones reusing the first one's AMD ordering. A matrix it finds not
+  positive definite in floating point falls back to SuperLU.
 - "superlu" (scipy): SuperLU in symmetric mode (minimum degree on A + A^T, no pivoting, which
   is stable for SPD matrices). Without cvxopt, fastest below 10^5 unknowns, and its ordering
   can be handed to a second matrix with the same pattern, which then skips the ordering.
@@ -40,6 +41,7 @@ except ImportError:  # pragma: no cover - exercised when the wheel is missing
     _cholespy = None
 
 try:  # optional: the fastest backend where its wheel exists
+    from cvxopt import amd as _cvx_amd
     from cvxopt import cholmod as _cvx_cholmod
     from cvxopt import matrix as _cvx_matrix
     from cvxopt import spmatrix as _cvx_spmatrix
@@ -90,7 +92,8 @@ def factor_together(matrices: list[sp.spmatrix]) -> list[SPDFactor]:
     """Factors of several sparse SPD matrices of one size and pattern (n, n), in order.
 
     With SuperLU and more than one core, in threads (each with its own ordering); else one
-    after the other (SuperLU: the later ones reusing the first one's elimination order)."""
+    after the other, the later ones reusing the first one's elimination order (cholespy
+    orders each itself)."""
     n = matrices[0].shape[0]
     threads = min(len(matrices), _cores())
     backend = backend_name(n, threaded=threads > 1)
@@ -105,8 +108,8 @@ class SPDFactor:
     """A factorisation of a sparse SPD matrix A (n, n); `solve` takes (n,) or (n, k).
 
     order: optional elimination order (n,) to reuse (see `order`), e.g. from a matrix with
-    the same pattern; used by the SuperLU backend, ignored by the others (they order
-    themselves). backend: "cvxopt", "cholespy" or "superlu" (default: `backend_name`).
+    the same pattern; used by the cvxopt and SuperLU backends, ignored by cholespy (it
+    orders itself). backend: "cvxopt", "cholespy" or "superlu" (default: `backend_name`).
     """
 
     def __init__(self, a: sp.spmatrix, order: np.ndarray | None = None,
@@ -122,9 +125,12 @@ class SPDFactor:
         if self.backend == "cvxopt" and _cvx_cholmod is None:
             raise ValueError("the cvxopt backend needs cvxopt, which is not installed")
         self._order: np.ndarray | None = None
+        if order is not None and np.shape(order) != (self.n,):
+            raise ValueError(f"order has shape {np.shape(order)}, expected ({self.n},)")
         if self.backend == "cvxopt":
-            self._cvx = _cvxopt_factor(a)
-            if self._cvx is not None:
+            got = _cvxopt_factor(a, order)
+            if got is not None:
+                self._cvx, self._order = got
                 return
             self.backend = "superlu"  # not positive definite in floating point
         if self.backend == "cholespy":
@@ -138,8 +144,6 @@ class SPDFactor:
             )
         elif order is not None:
             p = np.asarray(order, dtype=np.int64)
-            if p.shape != (self.n,):
-                raise ValueError(f"order has shape {p.shape}, expected ({self.n},)")
             self._lu = spla.splu(a[p][:, p].tocsc(), permc_spec="NATURAL", **_SYMMETRIC)
             self._order = p
         elif self.n <= SUPERLU_PAIR_MAX_N:
@@ -180,15 +184,31 @@ class SPDFactor:
 
 
 
-def _cvxopt_factor(a: sp.csc_matrix):
-    """CHOLMOD's factor of SPD `a` through cvxopt (its lower triangle is read), or None when
-    CHOLMOD finds `a` not positive definite in floating point."""
+def _cvxopt_factor(a: sp.csc_matrix, order: np.ndarray | None):
+    """(CHOLMOD factor, elimination order (n,)) of SPD `a` through cvxopt (its lower triangle
+    is read), or None when CHOLMOD finds `a` not positive definite in floating point.
+
+    order: the elimination order to use; None computes one (AMD). CHOLMOD is told to take
+    it as given (nmethods = 1), so a second matrix of the same pattern skips the ordering:
+    0.02 s instead of 0.06 s of analysis at 42k unknowns, 0.08 s instead of 0.35 s at 166k.
+    """
     low = sp.tril(a, format="coo")
     s = _cvx_spmatrix(_cvx_matrix(low.data), _cvx_matrix(low.row.astype(np.int64)),
                       _cvx_matrix(low.col.astype(np.int64)), a.shape)
-    f = _cvx_cholmod.symbolic(s)
+    p = (_cvx_amd.order(s) if order is None
+         else _cvx_matrix(np.asarray(order, dtype=np.int64)))
+    options = _cvx_cholmod.options  # module-wide: set for this call only
+    saved = options.get("nmethods")
+    options["nmethods"] = 1
+    try:
+        f = _cvx_cholmod.symbolic(s, p=p)
+    finally:
+        if saved is None:
+            del options["nmethods"]
+        else:
+            options["nmethods"] = saved
     try:
         _cvx_cholmod.numeric(s, f)
     except ArithmeticError:
         return None
-    return f
+    return f, np.array(p, dtype=np.int64).ravel()
