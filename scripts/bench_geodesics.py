@@ -6,8 +6,10 @@ Meshes: the real head CT's outer face (tests/support/ct.py, cropped 90 mm behind
 tip, ~42k vertices) and its midpoint subdivisions (~166k, ~664k): the same surface, finer.
 Source: the nose tip (the product's source). For each implementation and mesh it times the
 precomputation (operators + factorisations) and one distance solve, in a child process of
-its own so that peak memory (VmHWM, C extensions included) belongs to that implementation;
-up to 200k vertices each is run 3 times and the least time kept (the machine is shared).
+its own so that peak memory (VmHWM, C extensions included) belongs to that implementation.
+Up to 200k vertices each is timed in ROUNDS rounds, the implementations taking turns, twice
+per child process, and the least time kept: the machine is shared, and its slow spells last
+seconds, so taking turns lets them hit every implementation alike.
 
     .venv/bin/python scripts/bench_geodesics.py [--quick] [--json PATH] [--sweep]
 
@@ -44,7 +46,8 @@ from cfr_addon.engine.mesh import TriMesh  # noqa: E402
 CACHE = ROOT / ".cache" / "bench"
 DISC = 3.0  # errors outside a disc of 3 mean edge lengths around the source
 EXACT_MAX_N = 200_000  # pygeodesic: ~50 s and ~1.8 GB per source at 160k; skipped above
-REPEAT_MAX_N = 200_000  # meshes up to this size are timed 3 times (least kept), larger once
+REPEAT_MAX_N = 200_000  # meshes up to this size are timed ROUNDS x 2 times, larger once
+ROUNDS = 3
 
 
 # ----------------------------------------------------------------------- meshes
@@ -248,11 +251,14 @@ def bench(quick: bool) -> list[dict]:
         else:
             print(f"  exact reference skipped above {EXACT_MAX_N} vertices (pygeodesic "
                   "would need minutes and several GB): no errors at this size", flush=True)
-        repeat = 3 if n <= REPEAT_MAX_N else 1
-        for job in ("cfr", *PEERS):
-            info = run_child(job, mesh_file, src, name, repeat)
-            if info is None:
-                continue
+        rounds, repeat = (ROUNDS, 2) if n <= REPEAT_MAX_N else (1, 1)
+        infos: dict[str, dict] = {}
+        for _ in range(rounds):  # the implementations take turns (see the module docstring)
+            for job in ("cfr", *PEERS):
+                info = run_child(job, mesh_file, src, name, repeat)
+                if info is not None:
+                    infos[job] = _merge(infos.get(job), info)
+        for job, info in infos.items():
             err = (None, None)
             if exact is not None and info["distance"] is not None:
                 err = rel_errors(info["distance"], exact, h)
@@ -266,6 +272,16 @@ def bench(quick: bool) -> list[dict]:
             if info.get("notes"):
                 print(f"  {job}: {info['notes']}", flush=True)
     return records
+
+
+def _merge(old: dict | None, new: dict) -> dict:
+    """Two rounds of one implementation: the least time of each case, the highest peak."""
+    if old is None:
+        return new
+    new["seconds"] = {k: min(v, old["seconds"].get(k, v)) for k, v in new["seconds"].items()}
+    peaks = [p for p in (old["peak_mb"], new["peak_mb"]) if p is not None]
+    new["peak_mb"] = max(peaks) if peaks else None
+    return new
 
 
 def _record(case, impl, n, seconds, peak, mean, mx) -> dict:

@@ -182,9 +182,13 @@ def as_source(mesh: TriMesh, where: int | np.ndarray | SurfacePoints) -> Surface
 def tangent_normal(mesh: TriMesh, point: SurfacePoints, radius: float) -> np.ndarray:
     """(3,) unit outward normal averaged over the faces within `radius` mm of the point."""
     x = point.xyz(mesh)[0]
-    cen = mesh.vertices[mesh.faces].mean(axis=1)
-    near = np.linalg.norm(cen - x, axis=1) <= radius
-    near[point.face[0]] = True
+    # a face whose centroid is within radius has every corner within radius + its longest
+    # edge: only those faces' centroids are computed (a small patch of a large mesh)
+    reach = radius + float(mesh.edge_lengths.max())
+    d2 = np.einsum("vc,vc->v", mesh.vertices - x, mesh.vertices - x)
+    cand = np.flatnonzero((d2 <= reach * reach)[mesh.faces].any(axis=1))
+    cen = mesh.vertices[mesh.faces[cand]].mean(axis=1)
+    near = np.union1d(cand[np.linalg.norm(cen - x, axis=1) <= radius], point.face[:1])
     n = (mesh.face_normals[near] * mesh.face_areas[near, None]).sum(axis=0)
     return n / np.linalg.norm(n)
 

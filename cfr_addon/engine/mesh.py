@@ -103,8 +103,21 @@ class TriMesh:
     @cached_property
     def face_cross(self) -> np.ndarray:
         """(F, 3) (p1 - p0) x (p2 - p0); length is twice the area, direction the normal."""
-        p = self._v[self._f]
-        return _readonly(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+        e = self.corner_edge_vectors  # (p1 - p0) x (p2 - p0) = e1 x e2
+        return _readonly(np.cross(e[:, 1], e[:, 2]))
+
+    @cached_property
+    def barycentric_gradients(self) -> np.ndarray:
+        """(F, 3, 3): gradient (a 3-vector in the face plane, 1/mm) of each corner's hat
+        function; zero on zero-area faces. grad lambda_i = (N x e_i) / (2 A). Cached: the
+        heat method and the path tracer both need it."""
+        e = self.corner_edge_vectors
+        c = self.face_cross  # N * 2A
+        twice_area_sq = np.einsum("fc,fc->f", c, c)  # (2A)^2
+        g = np.cross(c[:, None, :], e)  # (N x e_i) * 2A
+        scale = np.divide(1.0, twice_area_sq, out=np.zeros_like(twice_area_sq),
+                          where=twice_area_sq > 0)
+        return _readonly(g * scale[:, None, None])
 
     @cached_property
     def face_areas(self) -> np.ndarray:

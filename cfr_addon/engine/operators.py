@@ -61,14 +61,9 @@ def mass_matrix(mesh: TriMesh) -> sp.dia_matrix:
 
 def barycentric_gradients(mesh: TriMesh) -> np.ndarray:
     """(F, 3, 3): gradient (a 3-vector in the face plane, 1/mm) of each corner's hat
-    function; zero on zero-area faces. grad lambda_i = (N x e_i) / (2 A)."""
-    e = mesh.corner_edge_vectors
-    c = mesh.face_cross  # N * 2A
-    twice_area_sq = np.einsum("fc,fc->f", c, c)  # (2A)^2
-    g = np.cross(c[:, None, :], e)  # (N x e_i) * 2A
-    scale = np.divide(1.0, twice_area_sq, out=np.zeros_like(twice_area_sq),
-                      where=twice_area_sq > 0)
-    return g * scale[:, None, None]
+    function; zero on zero-area faces (`TriMesh.barycentric_gradients`, computed once per
+    mesh)."""
+    return mesh.barycentric_gradients
 
 
 def face_gradient(mesh: TriMesh, u: np.ndarray, grads: np.ndarray | None = None) -> np.ndarray:
