@@ -52,6 +52,9 @@ def test_cvxopt_is_chosen_when_present_and_solves_one_and_many_columns(monkeypat
     a = _spd(400, 4)
     facs = factor_together([a, 2.0 * a])
     assert [f.backend for f in facs] == ["cvxopt", "cvxopt"]
+    # the second took the first's AMD ordering as given
+    assert np.array_equal(facs[0].order, facs[1].order)
+    assert np.array_equal(np.sort(facs[0].order), np.arange(400))
     rng = np.random.default_rng(5)
     for b in (rng.normal(size=400), rng.normal(size=(400, 3))):
         before = b.copy()
