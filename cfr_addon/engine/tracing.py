@@ -737,16 +737,20 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
         if gain.max() <= tol * max(float(cur.max()), 1.0):
             break
 
-    out = []
-    for j, p in enumerate(paths):  # one iteration per path
-        q = pos[start[j]: start[j] + sizes[j]]
-        faces = p.faces
-        bary = barycentric_coordinates(mesh, np.r_[faces[0], faces], q)
-        dist = np.einsum("kj,kj->k", bary, phi[f[np.r_[faces[0], faces]]])
-        dist[-1] = 0.0
-        length = float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
-        out.append(GeodesicPath(q, dist, faces, length, p.fallback_edges))
-    return out
+    # every point's face: the first point lies in its path's first segment face, the others
+    # in the face of the segment ending at them; distances and lengths for all paths at once
+    pt_face = np.empty(n, dtype=np.int64)
+    pt_face[start] = seg[seg_start]
+    rest = np.flatnonzero(local > 0)
+    pt_face[rest] = seg[seg_start[pid[rest]] + local[rest] - 1]
+    bary = barycentric_coordinates(mesh, pt_face, pos)
+    dist = np.einsum("kj,kj->k", bary, phi[f[pt_face]])
+    dist[start + sizes - 1] = 0.0
+    seg_len = np.linalg.norm(pos[1:] - pos[:-1], axis=1) * segv
+    length = np.bincount(pid[1:], seg_len, n_paths)
+    return [GeodesicPath(pos[a:a + m], dist[a:a + m], p.faces, float(length[j]),
+                         p.fallback_edges)
+            for j, (p, a, m) in enumerate(zip(paths, start, sizes, strict=True))]
 
 
 def trace_paths(mesh: TriMesh, field: DistanceField, starts: SurfacePoints) -> list[GeodesicPath]:
