@@ -358,7 +358,7 @@ class SurfacePoints:
         """Points exactly at mesh vertices (one incident face each)."""
         v = np.asarray(vertices, dtype=np.int64).reshape(-1)
         vf = mesh.vertex_faces
-        if np.any(np.diff(vf.indptr)[v] == 0):
+        if np.any(vf.indptr[v + 1] == vf.indptr[v]):
             raise MeshError("A requested vertex belongs to no face.")
         face = vf.indices[vf.indptr[v]]
         bary = (mesh.faces[face] == v[:, None]).astype(np.float64)

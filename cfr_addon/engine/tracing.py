@@ -125,13 +125,17 @@ def _to_opposite_edge(corner: np.ndarray, rates: np.ndarray) -> np.ndarray:
 
 
 def _best_per_owner(owner: np.ndarray, score: np.ndarray, n: int) -> np.ndarray:
-    """(n,) index into owner/score of the highest score per owner, -1 where none."""
+    """(n,) index into owner/score of the highest score per owner (the first of equals),
+    -1 where none. owner is non-decreasing, as `_ragged_gather` makes it."""
     out = np.full(n, -1, dtype=np.int64)
     if owner.size == 0:
         return out
-    order = np.lexsort((-score, owner))
-    first = np.r_[True, owner[order][1:] != owner[order][:-1]]
-    out[owner[order][first]] = order[first]
+    new_group = owner[1:] != owner[:-1]
+    start = np.flatnonzero(np.r_[True, new_group])
+    group = np.r_[0, np.cumsum(new_group)]
+    top = np.maximum.reduceat(score, start)
+    cand = np.where(score == top[group], np.arange(owner.size), owner.size)
+    out[owner[start]] = np.minimum.reduceat(cand, start)
     return out
 
 
