@@ -661,17 +661,35 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
     e_len = np.sqrt(ee[ok])
     e_dir = e / e_len[:, None]
 
+    # what the sweeps and Newton steps need that does not change between iterations
+    sweeps = []
+    for parity in (0, 1):
+        sel = np.flatnonzero(parity_of == parity)
+        k = fi[sel]
+        same_path = (pid[prev_of[sel]] == pid[k]) & (pid[next_of[sel]] == pid[k])
+        sweeps.append((sel, a[sel], e_dir[sel], e_len[sel], prev_of[sel], next_of[sel],
+                       same_path))
+    kp = np.flatnonzero(fi > 0)
+    kn = np.flatnonzero(fi < n - 1)
+    nxt = np.where(fi < n - 1, var_of[np.minimum(fi + 1, n - 1)], -1)
+    c = np.flatnonzero(nxt >= 0)
+    # (x, y, x . y, segment) of the Hessian terms: each crossing with the segments before
+    # and after it, and with the next crossing through the segment between them
+    terms = [(e[kp], e[kp], fi[kp] - 1), (e[kn], e[kn], fi[kn]), (e[c], e[nxt[c]], fi[c])]
+    terms = [(x, y, np.einsum("kc,kc->k", x, y), k) for x, y, k in terms]
+    regulariser = 1e-12 * ee[ok] / mesh.mean_edge_length
+    has_nxt = nxt >= 0
+    nxt0 = np.maximum(nxt, 0)
+
     def sweep(tv: np.ndarray, parity: int) -> np.ndarray:
         """Move every crossing of this parity to the point of its edge that minimises the
         distance to its two neighbours: unfold them onto opposite sides of the edge's line
         (distance to points of a line is unchanged by rotating about it) and cut."""
+        sel, aa, dd, ln_e, prv, nx, same_path = sweeps[parity]
         p = positions(tv)
-        sel = parity_of == parity
-        k = fi[sel]
-        aa, dd, ln_e = a[sel], e_dir[sel], e_len[sel]
         out = tv.copy()
         s_par = []
-        for nb in (prev_of[sel], next_of[sel]):
+        for nb in (prv, nx):
             rel = p[nb] - aa
             along = np.einsum("kc,kc->k", rel, dd)
             off = np.linalg.norm(rel - along[:, None] * dd, axis=1)
@@ -680,7 +698,6 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
         den = r1 + r2
         best = np.where(den > 0, s1 + (s2 - s1) * r1 / np.where(den > 0, den, 1.0),
                         0.5 * (s1 + s2))
-        same_path = (pid[prev_of[sel]] == pid[k]) & (pid[next_of[sel]] == pid[k])
         out[sel] = np.where(same_path, np.clip(best / ln_e, 0.0, 1.0), tv[sel])
         return out
 
@@ -695,27 +712,20 @@ def straighten_paths(mesh: TriMesh, paths: list[GeodesicPath], phi: np.ndarray,
         gp[:-1] -= u
         g = np.einsum("kc,kc->k", gp[fi], e)
 
-        def quad(x, y, k, d=d, ln=ln):
+        def quad(x, y, xy, k, d=d, ln=ln):
             """x^T B_k y, B_k = (I - d d^T / l^2) / l the Hessian of segment k's length."""
             dx = np.einsum("kc,kc->k", x, d[k])
             dy = np.einsum("kc,kc->k", y, d[k])
-            return (np.einsum("kc,kc->k", x, y) - dx * dy / ln[k] ** 2) / ln[k] * segv[k]
-        has_prev = fi > 0
-        has_next = fi < n - 1
+            return (xy - dx * dy / ln[k] ** 2) / ln[k] * segv[k]
         diag = np.zeros(fi.size)
-        kp = np.flatnonzero(has_prev)
-        diag[kp] += quad(e[kp], e[kp], fi[kp] - 1)
-        kn = np.flatnonzero(has_next)
-        diag[kn] += quad(e[kn], e[kn], fi[kn])
-        # coupling with the next point when it is a variable too (same path)
-        nxt = np.where(has_next, var_of[np.minimum(fi + 1, n - 1)], -1)
+        diag[kp] += quad(*terms[0])
+        diag[kn] += quad(*terms[1])
         off = np.zeros(fi.size)
-        c = np.flatnonzero(nxt >= 0)
-        off[c] = -quad(e[c], e[nxt[c]], fi[c])
+        off[c] = -quad(*terms[2])
         active = ((t <= 1e-6) & (g > 0)) | ((t >= 1 - 1e-6) & (g < 0))  # epsilon-active
-        diag = np.where(active, 1.0, diag + 1e-12 * ee[ok] / mesh.mean_edge_length)
+        diag = np.where(active, 1.0, diag + regulariser)
         rhs = np.where(active, 0.0, -g)
-        off_ok = off * ~active * ~active[np.maximum(nxt, 0)] * (nxt >= 0)
+        off_ok = off * ~active * ~active[nxt0] * has_nxt
         ab = np.zeros((3, fi.size))
         ab[0, 1:] = off_ok[:-1]  # upper diagonal: (k, k+1)
         ab[1] = diag
