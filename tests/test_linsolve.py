@@ -55,6 +55,14 @@ def test_cvxopt_is_chosen_when_present_and_solves_one_and_many_columns(monkeypat
     # the second took the first's AMD ordering as given
     assert np.array_equal(facs[0].order, facs[1].order)
     assert np.array_equal(np.sort(facs[0].order), np.arange(400))
+    assert facs[1]._pattern is facs[0]._pattern  # and its sparse structure
+    # a matrix of another pattern given the same `like` builds its own structure
+    other = (a + sp.diags(np.ones(398), 2) + sp.diags(np.ones(398), -2)).tocsc()
+    g = SPDFactor(other, like=facs[0])
+    assert g._pattern is not facs[0]._pattern
+    b = np.ones(400)
+    assert np.allclose(other @ g.solve(b), b)
+    assert np.allclose(2.0 * a @ facs[1].solve(b), b)  # the shared structure kept its values
     rng = np.random.default_rng(5)
     for b in (rng.normal(size=400), rng.normal(size=(400, 3))):
         before = b.copy()

@@ -101,7 +101,7 @@ def factor_together(matrices: list[sp.spmatrix]) -> list[SPDFactor]:
         with ThreadPoolExecutor(threads) as pool:
             return list(pool.map(lambda a: SPDFactor(a, backend="superlu"), matrices))
     first = SPDFactor(matrices[0], backend=backend)
-    return [first, *(SPDFactor(a, order=first.order, backend=backend) for a in matrices[1:])]
+    return [first, *(SPDFactor(a, like=first, backend=backend) for a in matrices[1:])]
 
 
 class SPDFactor:
@@ -109,13 +109,17 @@ class SPDFactor:
 
     order: optional elimination order (n,) to reuse (see `order`), e.g. from a matrix with
     the same pattern; used by the cvxopt and SuperLU backends, ignored by cholespy (it
-    orders itself). backend: "cvxopt", "cholespy" or "superlu" (default: `backend_name`).
+    orders itself). like: a factor of a matrix with the same pattern, whose order (and with
+    cvxopt, sparse structure) is reused. backend: "cvxopt", "cholespy" or "superlu"
+    (default: `backend_name`).
     """
 
     def __init__(self, a: sp.spmatrix, order: np.ndarray | None = None,
-                 backend: str | None = None):
+                 backend: str | None = None, like: SPDFactor | None = None):
         a = sp.csc_matrix(a, dtype=np.float64, copy=True)
         a.sum_duplicates()
+        if like is not None and order is None:
+            order = like.order
         if a.shape[0] != a.shape[1]:
             raise ValueError(f"matrix must be square, got {a.shape}")
         self.n = a.shape[0]
@@ -128,9 +132,12 @@ class SPDFactor:
         if order is not None and np.shape(order) != (self.n,):
             raise ValueError(f"order has shape {np.shape(order)}, expected ({self.n},)")
         if self.backend == "cvxopt":
-            got = _cvxopt_factor(a, order)
+            pattern = getattr(like, "_pattern", None)
+            if pattern is None or not pattern.matches(a):
+                pattern = _CvxPattern(a)
+            got = _cvxopt_factor(pattern.with_values(a), order)
             if got is not None:
-                self._cvx, self._order = got
+                (self._cvx, self._order), self._pattern = got, pattern
                 return
             self.backend = "superlu"  # not positive definite in floating point
         if self.backend == "cholespy":
@@ -184,17 +191,38 @@ class SPDFactor:
 
 
 
-def _cvxopt_factor(a: sp.csc_matrix, order: np.ndarray | None):
-    """(CHOLMOD factor, elimination order (n,)) of SPD `a` through cvxopt (its lower triangle
-    is read), or None when CHOLMOD finds `a` not positive definite in floating point.
+class _CvxPattern:
+    """The lower triangle of a canonical CSC matrix (n, n) as a cvxopt sparse matrix, whose
+    values a matrix with the same pattern can replace (the heat method's two matrices):
+    cvxopt sorts the triplets it is built from, 5 ms at 42k unknowns, once."""
+
+    def __init__(self, a: sp.csc_matrix):
+        self.indptr, self.indices = a.indptr, a.indices
+        col = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
+        self.lower = a.indices >= col
+        self.spmatrix = _cvx_spmatrix(_cvx_matrix(a.data[self.lower]),
+                                      _cvx_matrix(a.indices[self.lower].astype(np.int64)),
+                                      _cvx_matrix(col[self.lower].astype(np.int64)), a.shape)
+
+    def matches(self, a: sp.csc_matrix) -> bool:
+        return (np.array_equal(a.indptr, self.indptr)
+                and np.array_equal(a.indices, self.indices))
+
+    def with_values(self, a: sp.csc_matrix):
+        """The cvxopt matrix holding a's lower triangle (a has this pattern)."""
+        self.spmatrix.V = _cvx_matrix(a.data[self.lower])  # column-major, rows sorted
+        return self.spmatrix
+
+
+def _cvxopt_factor(s, order: np.ndarray | None):
+    """(CHOLMOD factor, elimination order (n,)) of the SPD matrix whose lower triangle is
+    the cvxopt sparse matrix `s`, or None when CHOLMOD finds it not positive definite in
+    floating point.
 
     order: the elimination order to use; None computes one (AMD). CHOLMOD is told to take
     it as given (nmethods = 1), so a second matrix of the same pattern skips the ordering:
     0.02 s instead of 0.06 s of analysis at 42k unknowns, 0.08 s instead of 0.35 s at 166k.
     """
-    low = sp.tril(a, format="coo")
-    s = _cvx_spmatrix(_cvx_matrix(low.data), _cvx_matrix(low.row.astype(np.int64)),
-                      _cvx_matrix(low.col.astype(np.int64)), a.shape)
     p = (_cvx_amd.order(s) if order is None
          else _cvx_matrix(np.asarray(order, dtype=np.int64)))
     options = _cvx_cholmod.options  # module-wide: set for this call only
