@@ -47,7 +47,7 @@ CACHE = ROOT / ".cache" / "bench"
 DISC = 3.0  # errors outside a disc of 3 mean edge lengths around the source
 EXACT_MAX_N = 200_000  # pygeodesic: ~50 s and ~1.8 GB per source at 160k; skipped above
 REPEAT_MAX_N = 200_000  # meshes up to this size are timed ROUNDS x 2 times, larger once
-ROUNDS = 3
+ROUNDS = 5
 
 
 # ----------------------------------------------------------------------- meshes

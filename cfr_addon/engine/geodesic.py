@@ -107,15 +107,16 @@ class HeatGeodesics:
         self.t = self.t_factor * h * h
 
         n = mesh.n_vertices
-        L = cotan_laplacian(mesh, max_cot)
+        lap = cotan_laplacian(mesh, max_cot)
+        L = sp.csc_matrix((lap.data, lap.indices, lap.indptr), shape=lap.shape)  # symmetric
         mass = np.asarray(mesh.vertex_areas, dtype=np.float64)
         # vertices without area have no equation: pin them (identity rows) and fill later
         self._inert = ~(mass > 0)
-        pin = sp.diags(self._inert.astype(np.float64))  # their rows of L are empty already
+        pin = self._inert.astype(np.float64)  # their rows of L are empty already
         self._grads = barycentric_gradients(mesh)
-        heat = (sp.diags(mass) + self.t * L + pin).tocsc()
+        heat = (sp.diags(mass + pin) + self.t * L).tocsc()
         eps = _POISSON_EPS / mesh.total_area
-        poisson = (L + sp.diags(eps * mass) + pin).tocsc()
+        poisson = (L + sp.diags(eps * mass + pin)).tocsc()
         self._heat, self._poisson = factor_together([heat, poisson])
 
         self._interior: np.ndarray | None = None
