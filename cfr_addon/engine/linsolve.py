@@ -190,7 +190,6 @@ class SPDFactor:
         return x
 
 
-
 class _CvxPattern:
     """The lower triangle of a canonical CSC matrix (n, n) as a cvxopt sparse matrix, whose
     values a matrix with the same pattern can replace (the heat method's two matrices):

@@ -46,8 +46,8 @@ def cotan_laplacian(mesh: TriMesh, max_cot: float | None = MAX_COT) -> sp.csr_ma
     sorted indices.
 
     Built straight from the mesh's sorted edge list (row i: the edges ending at i, the
-    diagonal, the edges starting at i) instead of summing sparse matrices: 10 ms instead of
-    20 ms of assembly at 42k vertices."""
+    diagonal, the edges starting at i) instead of summing sparse matrices: 12 ms instead of
+    19 ms of assembly at 42k vertices."""
     n = mesh.n_vertices
     lo, hi = mesh.edges[:, 0], mesh.edges[:, 1]  # sorted by (lo, hi)
     n_e = lo.size
