@@ -13,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from .grouped import best_per_owner
 from .mesh import SurfacePoints, TriMesh
 
 #: query points per block: the block's candidate pairs (~30 each) stay in cache
@@ -71,16 +72,6 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     return bary, np.maximum(dist2, 0.0)
 
 
-def _best_per_owner(owner: np.ndarray, dist2: np.ndarray, n_owners: int) -> np.ndarray:
-    """Index of the least dist2 for each owner 0..n_owners-1, given `owner` sorted
-    (non-decreasing) and every owner present (sort-free, unlike a lexsort)."""
-    starts = np.searchsorted(owner, np.arange(n_owners))
-    least = np.minimum.reduceat(dist2, starts)
-    hit = np.flatnonzero(dist2 <= least[owner])
-    first = np.r_[True, owner[hit][1:] != owner[hit][:-1]]
-    return hit[first]
-
-
 class ClosestPoint:
     """Closest-point queries against one mesh (builds the vertex k-d tree once)."""
 
@@ -129,7 +120,7 @@ class ClosestPoint:
         corners = mesh.faces[cand]
         tri = mesh.vertices[corners]
         bary, d2 = _closest_on_triangles(q[owner], tri[:, 0], tri[:, 1], tri[:, 2])
-        best = _best_per_owner(owner, d2, len(q))
+        best = best_per_owner(owner, -d2, len(q))  # the nearest
         xyz = np.einsum("nj,njc->nc", bary[best], tri[best])
         return cand[best], bary[best], np.linalg.norm(xyz - q, axis=1)
 
@@ -169,6 +160,6 @@ class LocalClosest:
         tri = vertices[self.faces[cand]]
         pts = np.asarray(points, dtype=np.float64)
         bary, d2 = _closest_on_triangles(pts[owner], tri[:, 0], tri[:, 1], tri[:, 2])
-        best = _best_per_owner(owner, d2, len(previous))  # a face is in its own ring
+        best = best_per_owner(owner, -d2, len(previous))  # a face is in its own ring
         xyz = np.einsum("nj,njc->nc", bary[best], tri[best])
         return SurfacePoints(cand[best], bary[best]), np.linalg.norm(xyz - pts, axis=1)

@@ -27,6 +27,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from .chains import order_chains
 from .geodesic import DistanceField
+from .grouped import best_per_owner
 from .mesh import NEXT, PREV, SurfacePoints, TriMesh
 from .operators import barycentric_gradients
 
@@ -122,21 +123,6 @@ def _to_opposite_edge(corner: np.ndarray, rates: np.ndarray) -> np.ndarray:
     b = np.clip(b + step[:, None] * rates, 0.0, None)
     b[r, corner] = 0.0
     return b / b.sum(axis=1, keepdims=True)
-
-
-def _best_per_owner(owner: np.ndarray, score: np.ndarray, n: int) -> np.ndarray:
-    """(n,) index into owner/score of the highest score per owner (the first of equals),
-    -1 where none. owner is non-decreasing, as `_ragged_gather` makes it."""
-    out = np.full(n, -1, dtype=np.int64)
-    if owner.size == 0:
-        return out
-    new_group = owner[1:] != owner[:-1]
-    start = np.flatnonzero(np.r_[True, new_group])
-    group = np.r_[0, np.cumsum(new_group)]
-    top = np.maximum.reduceat(score, start)
-    cand = np.where(score == top[group], np.arange(owner.size), owner.size)
-    out[owner[start]] = np.minimum.reduceat(cand, start)
-    return out
 
 
 class PathTracer:
@@ -296,7 +282,7 @@ class PathTracer:
         lim = 1e-9 * np.abs(dbc)
         feasible = (dbc < 0) & (db[t, NEXT[corner]] >= -lim) & (db[t, PREV[corner]] >= -lim)
         face_score = np.where(feasible, self.rate[fids], -np.inf)
-        best_f = _best_per_owner(owner, face_score, k)
+        best_f = best_per_owner(owner, face_score, k)
 
         adj = mesh.adjacency
         epos, eowner = _ragged_gather(adj.indptr, v)
@@ -305,7 +291,7 @@ class PathTracer:
         ln = np.linalg.norm(vec, axis=1)
         drop = self.phi[v[eowner]] - self.phi[nb]
         edge_score = np.where((drop > 0) & (ln > 0), drop / np.where(ln > 0, ln, 1.0), -np.inf)
-        best_e = _best_per_owner(eowner, edge_score, k)
+        best_e = best_per_owner(eowner, edge_score, k)
 
         fs = np.where(best_f >= 0, face_score[np.maximum(best_f, 0)], -np.inf)
         es = np.where(best_e >= 0, edge_score[np.maximum(best_e, 0)], -np.inf)
@@ -358,7 +344,7 @@ class PathTracer:
         dbc = db[t, c]
         lim = 1e-9 * np.abs(dbc)
         inside = (dbc < 0) & (db[t, NEXT[c]] >= -lim) & (db[t, PREV[c]] >= -lim)
-        best_f = _best_per_owner(o, inside.astype(np.float64), k)
+        best_f = best_per_owner(o, inside.astype(np.float64), k)
         out_face, out_bary = self._vertex_point(v)
         out_vert = v.copy()
         seg = out_face.copy()
@@ -380,7 +366,7 @@ class PathTracer:
             bnd = self.mesh.boundary_vertex_mask[u] & self.mesh.boundary_vertex_mask[v[rest][eo]]
             cosang = np.einsum("tc,tc->t", vec[esel], w[rest][eo]) / np.maximum(ln[esel], 1e-300)
             score = np.where(bnd & (cosang > 0), cosang, -np.inf)
-            best_e = _best_per_owner(eo, score, rest.size)
+            best_e = best_per_owner(eo, score, rest.size)
             go = np.flatnonzero(best_e >= 0)
             go = go[np.isfinite(score[best_e[go]])]
             if go.size:
@@ -508,7 +494,7 @@ class PathTracer:
             vf = self.mesh.vertex_faces
             pos, owner = _ragged_gather(vf.indptr, vert[v])
             s = self.finish_source[vf.indices[pos]]
-            best = _best_per_owner(owner, (s >= 0).astype(float), v.size)
+            best = best_per_owner(owner, (s >= 0).astype(float), v.size)
             src[v] = np.where(best >= 0, s[np.maximum(best, 0)], -1)
         src[src < 0] = int(np.argmin(self.phi[self.mesh.faces[self.sources.face]].min(1)))
         return np.maximum(src, 0)
@@ -524,7 +510,7 @@ class PathTracer:
             pos, owner = _ragged_gather(vf.indptr, anchor)
             cand = vf.indices[pos]
             score = (self.finish_source[cand] == end_src[v][owner]).astype(float)
-            best = _best_per_owner(owner, score, v.size)
+            best = best_per_owner(owner, score, v.size)
             out[v] = np.where(best >= 0, cand[np.maximum(best, 0)], self.sources.face[end_src[v]])
         return out
 
