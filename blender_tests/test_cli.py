@@ -372,7 +372,8 @@ def test_crossval_all_methods_with_workers(demo, tmp_path):
                      r"hfggr [\d.]+, .*\| elapsed \d+:\d\d \| ETA \d+:\d\d$", r.stdout, re.M)
     assert re.search(r"^\[1/1 task 1/2\] demo006: fold done", r.stdout, re.M)
     rep = json.loads((cv / "report.json").read_text())
-    assert set(rep["summary"]["methods"]) == {"hfggr", "pca", "dense_plsr", "mean_face"}
+    assert set(rep["summary"]["methods"]) == {"hfggr", "hfggr_paper", "pca", "pca_aligned",
+                                              "dense_plsr", "mean_face"}
     assert rep["summary"]["n_subjects"] == 3
     rows = csv_rows(cv / "cases.csv")
     assert [row["id"] for row in rows] == ["demo000", "demo006", "demo013"]

@@ -86,6 +86,20 @@ def _text(cls, context) -> str:
 
 
 # ------------------------------------------------------------------ template skull
+def test_the_papers_fit_is_one_setting_away(fresh_scene, trained):
+    _, model, _ = trained
+    fresh_scene.unit_settings.scale_length = 0.01  # 1 unit = 10 mm
+    skull = _skull(fresh_scene, trained)
+    world = convert.object_to_trimesh(skull)
+    fresh_scene.cfr.fit = "FACE"
+    assert bpy.ops.cfr.reconstruct() == {"FINISHED"}
+    rec = bpy.data.objects["Skull.reconstruction"]
+    paper = model.reconstruct(world.vertices, prior="face").vertices
+    np.testing.assert_allclose(_positions(rec) * 10.0, paper, atol=1e-4)
+    assert rec["cfr_fit"] == "face"
+    assert np.abs(paper - model.reconstruct(world.vertices).vertices).max() > 0.1
+
+
 def test_template_skull_gives_the_engines_face_in_world_space(fresh_scene, trained):
     _, model, path = trained
     fresh_scene.unit_settings.scale_length = 0.01  # 1 unit = 10 mm
@@ -127,6 +141,7 @@ def test_template_skull_gives_the_engines_face_in_world_space(fresh_scene, train
 
     assert rec["cfr_reconstruction_of"] == "Skull"
     assert rec["cfr_correspondence"] == "template" and "skipped" in rec["cfr_registration"]
+    assert rec["cfr_fit"] == "skull"
     assert "cfr_registration_mean_mm" not in rec
     assert rec["cfr_iterations"] == ref.iterations
     assert rec["cfr_residual_mm"] == pytest.approx(ref.residual_mm, rel=1e-9)

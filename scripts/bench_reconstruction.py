@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfr_addon.engine.cohort import REGION_NAMES, demo_cohort  # noqa: E402
 from cfr_addon.engine.model import TrainingData, train  # noqa: E402
+from cfr_addon.engine.report import METHOD_COLORS  # noqa: E402
 from cfr_addon.engine.validation import METHODS, leave_one_out, summarise  # noqa: E402
 
 
@@ -50,8 +51,7 @@ def plots(results, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    colors = {"hfggr": "#d62728", "pca": "#1f77b4", "dense_plsr": "#2ca02c",
-              "mean_face": "#7f7f7f"}
+    colors = {m: "#{:02x}{:02x}{:02x}".format(*METHOD_COLORS[m]) for m in METHODS}
     subjects = sorted({r.subject for r in results})
     fig, ax = plt.subplots(figsize=(9, 4), dpi=110)
     for m in METHODS:
@@ -69,14 +69,14 @@ def plots(results, out: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(9, 4), dpi=110)
-    width = 0.2
+    width = 0.8 / len(METHODS)
     for j, m in enumerate(METHODS):
         rs = [r for r in results if r.method == m]
         if not rs:
             continue
         vals = [np.nanmean([np.nan if r.region_mean_mm.get(n) is None else r.region_mean_mm[n]
                             for r in rs]) for n in REGION_NAMES]
-        ax.bar(np.arange(len(REGION_NAMES)) + (j - 1.5) * width, vals, width,
+        ax.bar(np.arange(len(REGION_NAMES)) + (j - (len(METHODS) - 1) / 2) * width, vals, width,
                color=colors[m], label=m)
     ax.set_xticks(range(len(REGION_NAMES)), REGION_NAMES)
     ax.set_ylabel("mean vertex error (mm)")

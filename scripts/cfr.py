@@ -657,11 +657,11 @@ def reconstruct_case(case: batch.Case, ctx: Context) -> dict:
     t0 = time.perf_counter()
     reg = None
     if a.register == "auto" and _same_topology(skull, model.skull_faces):
-        pred = model.reconstruct(skull.vertices)
+        pred = model.reconstruct(skull.vertices, prior=a.fit)
         face = TriMesh(pred.vertices, model.face_faces)
         result["correspondence"] = "template topology (registration skipped)"
     else:
-        rec = reconstruct_skull(model, skull, max_unmatched=a.max_unmatched)
+        rec = reconstruct_skull(model, skull, max_unmatched=a.max_unmatched, prior=a.fit)
         face, pred, reg = rec.face, rec.prediction, rec
         q = rec.quality
         result["correspondence"] = "registered"
@@ -669,7 +669,8 @@ def reconstruct_case(case: batch.Case, ctx: Context) -> dict:
                                   "unmatched_share": q.unmatched_share,
                                   "description": q.describe()}
     sd = np.asarray(pred.sd_mm, dtype=np.float64)
-    result["prediction"] = {"iterations": pred.iterations, "grid_residual_mm": pred.residual_mm,
+    result["prediction"] = {"fit": a.fit, "iterations": pred.iterations,
+                            "grid_residual_mm": pred.residual_mm,
                             "observed_share": pred.observed_share,
                             "seconds": time.perf_counter() - t0}
     result["uncertainty_mm"] = _stats(sd)
@@ -1457,7 +1458,7 @@ def cmd_reconstruct(args) -> tuple[int, dict]:
     if bpy is None and args.format == "stl":
         raise ValueError("--format stl needs Blender's exporter; use ply or obj here.")
     cases = reconstruct_cases(args)
-    params = _params(args, FACE_KEYS + ("format", "register", "max_unmatched",
+    params = _params(args, FACE_KEYS + ("format", "register", "max_unmatched", "fit",
                                         "uncertainty_range_mm"))
     models = sorted({c.inputs["model"] for c in cases})
     return run_batch(args, "reconstruct", cases, params, per_case(reconstruct_case),
@@ -1902,6 +1903,10 @@ def parser() -> argparse.ArgumentParser:
                    help="auto: skip registration for skulls in the model's template topology")
     r.add_argument("--max-unmatched", type=float, default=0.5,
                    help="share of the template skull allowed without bone")
+    r.add_argument("--fit", choices=("skull", "face"), default="skull",
+                   help="skull: the skull-predicted face as prior, the geodesic grid as "
+                   "evidence (default, more accurate); face: the HF-GGR paper's fit (face "
+                   "PCA prior only)")
     r.add_argument("--uncertainty-range-mm", type=float, default=8.0,
                    help="uncertainty colours span 0..range")
     units(r)

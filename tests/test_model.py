@@ -14,6 +14,9 @@ from cfr_addon.engine.model import (
     TrainingData,
     choose_pls_components,
     fit_pls,
+    fit_ridge,
+    normal_distances,
+    skull_face_prior,
     train,
 )
 
@@ -54,14 +57,15 @@ def test_pca_and_pls_building_blocks():
     assert np.allclose(fit_pls(x, y, 2).predict(x), sk.predict(x))
 
 
-def test_trained_model_beats_the_mean_face_on_held_out_subjects(split, model):
+@pytest.mark.parametrize("fit", ["skull", "face"])
+def test_trained_model_beats_the_mean_face_on_held_out_subjects(split, model, fit):
     data, sub, test = split
     assert model.grid.targets.shape == (40,) and model.grid.step > 0
     assert model.meta["n_subjects"] == len(sub.ids)
     mean_face = sub.faces.mean(axis=0)
     errs, base = [], []
     for i in test:
-        rec = model.reconstruct(data.skulls[i])
+        rec = model.reconstruct(data.skulls[i], prior=fit)
         assert rec.vertices.shape == data.faces[i].shape and np.isfinite(rec.vertices).all()
         assert rec.iterations >= 2 and rec.residual_mm < 5.0
         assert np.all(rec.sd_mm > 0) and rec.sd_mm.shape == (data.faces.shape[1],)
@@ -78,13 +82,57 @@ def test_trained_model_beats_the_mean_face_on_held_out_subjects(split, model):
     assert np.abs(placed - rec.vertices).max() < 1e-6
 
 
+def test_ridge_and_the_skull_prior_recover_a_linear_relation():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(60, 4))
+    w = rng.normal(size=(3, 4))
+    y = x @ w.T + np.array([1.0, -2.0, 0.5])
+    lin = fit_ridge(x, y, rel_lambda=0.0)
+    assert np.allclose(lin.coef, w) and np.allclose(lin.predict(x), y)
+    noisy = y + 0.3 * rng.normal(size=y.shape)
+    prior, cov = skull_face_prior(x, noisy, folds=5)
+    assert np.abs(prior.coef - w).max() < 0.1
+    # the cross-validated error covariance is about the noise's, 0.09 I (plus the floor)
+    assert np.allclose(cov, 0.09 * np.eye(3), atol=0.04)
+
+
+def test_normal_distances_are_signed_offsets_along_the_normal():
+    from cfr_addon.engine.shapes import icosphere
+
+    ball = icosphere(4, radius=50.0)
+    rng = np.random.default_rng(0)
+    d = rng.uniform(-2.0, 2.0, 40)
+    dirs = rng.normal(size=(40, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    got = normal_distances(dirs * (50.0 + d)[:, None], ball.vertices, ball.faces)
+    # the facets lie up to 50 (1 - cos(half an edge's angle)) ~ 0.1 mm inside the sphere
+    assert np.allclose(got, d, atol=0.12) and np.corrcoef(got, d)[0, 1] > 0.999
+
+
+def test_skull_fit_goes_from_its_prior_to_the_grid_as_their_weights_change(split, model):
+    """The "skull" fit is a MAP estimate: with an uninformative grid it is the skull's own
+    prediction, with an uninformative prior it follows the predicted grid more closely."""
+    from dataclasses import replace
+
+    data, _, test = split
+    skull = data.skulls[test[0]]
+    prior_only = replace(model, normal_cov=model.normal_cov * 1e9).reconstruct(skull)
+    assert np.abs(prior_only.vertices - model.skull_predicted_face(skull)).max() < 1e-3
+    both = model.reconstruct(skull)
+    grid_only = replace(model, prior_cov=model.prior_cov * 1e6).reconstruct(skull)
+    assert grid_only.residual_mm < both.residual_mm < prior_only.residual_mm
+    with pytest.raises(ValueError, match="prior must be"):
+        model.reconstruct(skull, prior="grid")
+
+
 def test_save_load_round_trip_is_bit_identical(split, model, tmp_path):
     data, _, test = split
     path = model.save(tmp_path / "m.npz")
     back = HFGGRModel.load(path, expect_template=(data.skull_faces, data.face_faces))
-    a = model.reconstruct(data.skulls[test[0]])
-    b = back.reconstruct(data.skulls[test[0]])
-    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.sd_mm, b.sd_mm)
+    for fit in ("skull", "face"):
+        a = model.reconstruct(data.skulls[test[0]], prior=fit)
+        b = back.reconstruct(data.skulls[test[0]], prior=fit)
+        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.sd_mm, b.sd_mm)
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
     assert meta["units"] == "mm" and meta["training_ids"] == list(model.meta["training_ids"])

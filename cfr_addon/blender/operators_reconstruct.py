@@ -387,10 +387,11 @@ def write_reconstruction(context, skull: bpy.types.Object, face: TriMesh, sd_mm:
 def reconstruction_properties(*, skull_name: str, model_label: str, meta: dict, rec,
                               quality, sd_mm: np.ndarray, mode_sd_mm: np.ndarray,
                               n_sd: float, range_mm: float, seconds: float,
-                              mm_per_unit: float) -> dict:
-    """The custom properties of a reconstruction (numbers, strings, lists)."""
+                              mm_per_unit: float, fit: str = "skull") -> dict:
+    """The custom properties of a reconstruction (numbers, strings, lists); fit: the
+    model's fit that made it ("skull" or "face", see HFGGRModel.reconstruct)."""
     props = {
-        RECONSTRUCTION_OF: skull_name,
+        RECONSTRUCTION_OF: skull_name, "cfr_fit": fit,
         "cfr_correspondence": "template" if quality is None else "registered",
         "cfr_registration": ("skipped: the skull is in the model's template topology"
                              if quality is None else quality.describe()),
@@ -484,13 +485,15 @@ class CFR_OT_reconstruct(StepsMixin, bpy.types.Operator):
             model = load_model_file(path)
         quality = None
         max_unmatched = float(s.max_unmatched)  # the worker thread must not read bpy data
+        fit = s.fit.lower()
         if same_topology(mesh, model):
             yield "Predicting the face (the skull is in the template topology)"
-            rec = model.reconstruct(mesh.vertices)
+            rec = model.reconstruct(mesh.vertices, prior=fit)
             face = TriMesh(rec.vertices, model.face_faces)
         else:
             out = yield from in_worker(
-                lambda: reconstruct_skull(model, mesh, max_unmatched=max_unmatched),
+                lambda: reconstruct_skull(model, mesh, max_unmatched=max_unmatched,
+                                          prior=fit),
                 f"Registering the model's skull to {skull.name} ({mesh.n_vertices} "
                 "vertices) and predicting")
             rec, face, quality = out.prediction, out.face, out.quality
@@ -502,7 +505,7 @@ class CFR_OT_reconstruct(StepsMixin, bpy.types.Operator):
             skull_name=skull.name, model_label=label, meta=model.meta, rec=rec,
             quality=quality, sd_mm=sd, mode_sd_mm=mode_sd_mm, n_sd=n_sd,
             range_mm=float(s.uncertainty_range_mm), seconds=time.perf_counter() - t0,
-            mm_per_unit=convert.mm_per_unit(context.scene))
+            mm_per_unit=convert.mm_per_unit(context.scene), fit=fit)
         # write
         obj = write_reconstruction(context, skull, face, sd, deltas, n_sd,
                                    float(s.uncertainty_range_mm))

@@ -299,6 +299,7 @@ class CFR_PT_reconstruct(_CFRPanel, bpy.types.Panel):
         layout.prop(s, "model_source", text="Model")
         _model_lines(layout, context)
         col = layout.column(align=True)
+        col.prop(s, "fit")
         col.prop(s, "n_modes")
         col.prop(s, "mode_sd")
         col.prop(s, "uncertainty_range_mm")

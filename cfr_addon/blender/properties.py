@@ -98,6 +98,15 @@ class CFR_SceneSettings(bpy.types.PropertyGroup):
     model_path: StringProperty(
         name="Model File", subtype="FILE_PATH",
         description="The HF-GGR model (.npz) to predict the face with")
+    fit: EnumProperty(
+        name="Fit",
+        items=[("SKULL", "Skull Prior + Grid",
+                "The face the skull predicts, corrected by the predicted geodesic grid "
+                "(default; the more accurate on the demo cohort)"),
+               ("FACE", "Paper (Face Prior)",
+                "The HF-GGR paper's fit: the face model fitted to the predicted geodesic "
+                "grid alone")],
+        default="SKULL")
     n_modes: IntProperty(
         name="Shape Keys", default=5, min=0, max=30,
         description="Shape keys for this many leading face modes of the model, each at "

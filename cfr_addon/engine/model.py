@@ -13,8 +13,17 @@ and on every face):
 
 Reconstruction (paper eqs. 22-25): start from the mean face; compute the grid on the current
 face; solve for the face PCA coefficients that move that grid (its barycentric samples are
-linear in the face vertices) onto the predicted grid, regularised by the PCA variances (a
-MAP estimate, so the face stays plausible); repeat until the grid stops moving.
+linear in the face vertices) onto the predicted grid, regularised by a Gaussian prior on the
+coefficients (a MAP estimate, so the face stays plausible); repeat until the grid stops
+moving. Two fits (`reconstruct(prior=...)`):
+- "face", the paper's: the prior is the face PCA's (variances), the grid residuals are 3-D
+  and independent with the cross-validated grid error as variance;
+- "skull", the default (an improvement measured in docs/reconstruction.md): the prior is the
+  face the skull itself predicts (the classical PCA method's regression of face scores on
+  skull scores, with its cross-validated error covariance), and the grid is evidence on top
+  of it, through each point's distance from the face along the normal (closest points only
+  pin that direction) with the cross-validated covariance of those distances (grid errors
+  are smooth fields: 600 points carry about 7 independent observations).
 
 Partial skulls: skull PCA scores are estimated from the observed template vertices only (a
 Gaussian posterior under the PCA prior); the posterior covariance is carried through the
@@ -31,6 +40,7 @@ import time
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +58,7 @@ from .network import (
     geodesic_grid,
     sample_paths,
 )
-from .proximity import LocalClosest
+from .proximity import LocalClosest, closest_points
 from .registration import Rigid, generalized_procrustes, procrustes
 from .tracing import PathTracer
 
@@ -61,7 +71,19 @@ SKULL_NOISE_MM = 1.0
 #: demo cohort (skulls without mandible): with independent vertices the score uncertainty
 #: came out ~10x smaller than the actual change of the scores.
 SKULL_CORRELATION_MM = 15.0
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Added to the diagonal of the grid's normal-error covariance, as a share of its mean
+#: variance: that covariance is estimated from one residual field per training subject
+#: (rank <= S over 600 points). Measured on the demo cohort (10 folds): 0.1, 0.3 and 1.0
+#: gave 2.99, 2.97 and 2.97 mm without the skull prior, 0.3 and 1.0 gave 2.71 and 2.75 with
+#: it; Ledoit-Wolf's own shrinkage (0.06) 3.09 mm against 2.97 for 0.3 on 40 folds.
+NORMAL_NOISE_RIDGE = 0.3
+FITS = ("skull", "face")
+#: Closest-point iterations of the "skull" fit. Its fixed point is not unique (closest
+#: points only pin the normal direction, so they slide along the face and the coefficients
+#: circle within ~0.2 mm on some subjects instead of settling); the error does not depend on
+#: when it stops (8 demo subjects: 1 iteration 2.61 mm, 5: 2.64, 30: 2.60, 100: 2.63).
+SKULL_FIT_ITERATIONS = 12
 SOFTWARE_VERSION = "0.1.0"
 
 
@@ -151,6 +173,34 @@ def fit_pls(x: np.ndarray, y: np.ndarray, n_components: int) -> LinearMap:
     return LinearMap.from_pls(pls)
 
 
+def fit_ridge(x: np.ndarray, y: np.ndarray, rel_lambda: float = 1e-3) -> LinearMap:
+    """Least squares y (S, q) ~ x (S, p) with intercept, stabilised by a small ridge
+    (rel_lambda x the mean variance of x's columns): the classical PCA method's regression
+    of face PCA scores on skull PCA scores."""
+    xm, ym = x.mean(axis=0), y.mean(axis=0)
+    xc = x - xm
+    gram = xc.T @ xc
+    lam = rel_lambda * max(float(np.trace(gram)) / max(x.shape[1], 1), 1e-12)
+    coef = np.linalg.solve(gram + lam * np.eye(x.shape[1]), xc.T @ (y - ym)).T
+    return LinearMap(xm, coef, ym)
+
+
+def skull_face_prior(skull_scores: np.ndarray, face_scores: np.ndarray, folds: int = 5,
+                     seed: int = 0) -> tuple[LinearMap, np.ndarray]:
+    """The face a skull predicts, as the prior of the "skull" fit: the ridge map from skull
+    scores (S, ks) to face scores (S, kf), and the K-fold cross-validated covariance
+    (kf, kf) of its error (floored on the diagonal by 1e-3 of its mean, so it stays
+    invertible when there are fewer subjects than modes)."""
+    err = np.zeros_like(face_scores)
+    for tr, te in KFold(min(folds, len(skull_scores)), shuffle=True,
+                        random_state=seed).split(skull_scores):
+        err[te] = fit_ridge(skull_scores[tr], face_scores[tr]).predict(skull_scores[te]) \
+            - face_scores[te]
+    cov = err.T @ err / max(len(err), 1)
+    cov += np.eye(len(cov)) * 1e-3 * max(float(np.trace(cov)) / max(len(cov), 1), 1e-12)
+    return fit_ridge(skull_scores, face_scores), cov
+
+
 def choose_pls_components(x: np.ndarray, y: np.ndarray, max_components: int = 15,
                           folds: int = 5, seed: int = 0) -> tuple[int, np.ndarray]:
     """The number of PLSR components with the least K-fold cross-validated squared error
@@ -185,15 +235,29 @@ class GridSpec:
         return Frame(self.forward, self.up)
 
 
-def face_grid(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec
-              ) -> tuple[np.ndarray, sp.csr_matrix]:
-    """The HF-GGR grid on one face (template topology): (n_paths * n_steps, 3) points, mm,
-    and the (n_paths * n_steps, V) sparse barycentric matrix B with points = B @ vertices."""
+def face_grid(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec) -> SurfacePoints:
+    """The HF-GGR grid on one face (vertices (V, 3) mm in the template topology): its
+    n_paths * n_steps points on the surface."""
     mesh = TriMesh(vertices, faces)
-    grid = geodesic_grid(mesh, spec.nose_tip, spec.frame, n_paths=spec.n_paths,
+    return geodesic_grid(mesh, spec.nose_tip, spec.frame, n_paths=spec.n_paths,
                          n_steps=spec.n_steps, solver=HeatGeodesics(mesh),
-                         targets=spec.targets, step=spec.step)
-    return grid.xyz.reshape(-1, 3), _bary_matrix(grid.surface, faces, len(vertices))
+                         targets=spec.targets, step=spec.step).surface
+
+
+def normal_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+                     ) -> np.ndarray:
+    """Signed distance (N,) mm of points (N, 3) from a surface (vertices (V, 3), faces),
+    along the surface normal at each point's closest surface point (+ outside)."""
+    mesh = TriMesh(vertices, faces)
+    pts, _ = closest_points(mesh, points)
+    return np.einsum("nc,nc->n", points - pts.xyz(mesh), mesh.face_normals[pts.face])
+
+
+def _face_normals(vertices: np.ndarray, faces: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Unit normals (K, 3) of the faces `which` (K,) only (the fit needs a few hundred)."""
+    t = vertices[faces[which]]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 def _bary_matrix(pts, faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
@@ -235,10 +299,18 @@ class HFGGRModel:
     face_pca: PCA
     pls: LinearMap
     grid: GridSpec
-    grid_noise_var: float  # per coordinate, mm^2 (cross-validated)
+    grid_noise_var: float  # per coordinate, mm^2 (cross-validated): the "face" fit's noise
     cv_sd_mm: np.ndarray  # (Vf,) cross-validated per-vertex RMS error
     mean_grid: SurfacePoints  # the grid on the mean face (the fit's first step)
+    prior: LinearMap  # skull scores -> face scores (the "skull" fit's prior mean)
+    prior_cov: np.ndarray  # (kf, kf) its cross-validated error covariance
+    normal_cov: np.ndarray  # (N, N) mm^2: predicted grid's distance from the true face
     meta: dict = field(default_factory=dict)
+
+    @cached_property
+    def _normal_prec(self) -> np.ndarray:
+        """(N, N) inverse of normal_cov (computed once per model)."""
+        return np.linalg.inv(self.normal_cov)
 
     # ------------------------------------------------------------- prediction
     def skull_scores(self, skull: np.ndarray, observed: np.ndarray | None = None
@@ -273,8 +345,9 @@ class HFGGRModel:
         return self.pls.predict(scores)[0].reshape(-1, 3)
 
     def reconstruct(self, skull: np.ndarray, observed: np.ndarray | None = None, *,
-                    update: str = "closest", max_iterations: int | None = None,
-                    tol_mm: float = 0.05) -> Reconstruction:
+                    prior: str = "skull", update: str = "closest",
+                    max_iterations: int | None = None, tol_mm: float = 0.05
+                    ) -> Reconstruction:
         """Predict the face of a skull (Vs, 3) mm in template correspondence (registration
         brings raw skulls there), in any pose: it is aligned to the model's mean skull by
         rigid Procrustes and the face returned in the skull's own frame. observed (Vs,)
@@ -282,59 +355,77 @@ class HFGGRModel:
 
         The face coefficients are fitted to the predicted grid, starting from the mean
         face's grid positions; then the grid on the current face is found again and the fit
-        repeated until it moves less than tol_mm (paper eqs. 24-25). update: how the grid
-        is found on the current face: "closest" (the paper's iterative closest points: the
-        face points nearest to the predicted grid) or "geodesic" (the HF-GGR grid traced
-        again on the current face; slower, one heat factorisation per iteration)."""
+        repeated until it moves less than tol_mm (paper eqs. 24-25). prior: "skull" (the
+        default: the skull-predicted face as prior, the grid's normal distances as evidence)
+        or "face" (the paper's fit: face PCA prior, 3-D grid residuals); see the module
+        docstring. update: how the grid is found on the current face: "closest" (the
+        paper's iterative closest points: the face points nearest to the predicted grid) or
+        "geodesic" (the HF-GGR grid traced again on the current face; slower, one heat
+        factorisation per iteration)."""
         if update not in ("closest", "geodesic"):
             raise ValueError("update must be 'closest' or 'geodesic'")
-        max_iterations = (30 if update == "closest" else 4) if max_iterations is None \
-            else max_iterations
+        if prior not in FITS:
+            raise ValueError(f"prior must be one of {FITS}")
+        if max_iterations is None:
+            max_iterations = 4 if update == "geodesic" else SKULL_FIT_ITERATIONS \
+                if prior == "skull" else 30
         t0 = time.perf_counter()
-        sk = np.asarray(skull, dtype=np.float64)
-        if sk.shape != (len(self.skull_pca.mean) // 3, 3):
-            raise ModelError(f"The skull has {sk.shape[0]} vertices but the model's template "
-                             f"has {len(self.skull_pca.mean) // 3}; register it first.")
-        if not np.isfinite(sk[observed] if observed is not None else sk).all():
-            raise MeshError("The skull has NaN or infinite coordinates.")
-        # into the model's frame: rigid Procrustes onto the mean skull (observed part)
-        w = None if observed is None else np.asarray(observed, dtype=np.float64)
-        to_model = procrustes(sk, self.skull_pca.mean.reshape(-1, 3), weights=w)
-        back = Rigid(to_model.rotation.T, -to_model.translation @ to_model.rotation)
-        sk = to_model.apply(sk)
+        sk, back = self._in_model_frame(skull, observed)
         scores, cov_s = self.skull_scores(sk, observed)
         target = self.predict_grid(scores)
         fp = self.face_pca
         nv = len(fp.mean) // 3
         comps = fp.components.reshape(fp.n_modes, nv, 3)
         mean = fp.mean.reshape(nv, 3)
-        b = _bary_matrix(self.mean_grid, self.face_faces, nv)
+        fit = _GridFit(self, scores, cov_s, comps, mean, target) if prior == "skull" \
+            else _PaperFit(self, comps, mean, target)
+        pts = self.mean_grid
         iterations = 0
         face = mean
         if update == "closest":
             near = self._local_closest()  # starts at the mean grid's faces, walks with it
-            prev = self.mean_grid.face
         while True:  # fitting iterations
             iterations += 1
-            mu, _ = self._fit_coefficients(b, mean, comps, target)
+            mu, jac = fit.solve(pts, face)
             new_face = mean + np.einsum("k,kvc->vc", mu, comps)
             moved = float(np.abs(new_face - face).max())
             face = new_face
             if iterations >= max_iterations or (iterations > 1 and moved < tol_mm):
                 break
             if update == "closest":
-                pts, _ = near.query(face, target, prev)
-                prev = pts.face
-                b = _bary_matrix(pts, self.face_faces, nv)
+                pts, _ = near.query(face, target, pts.face)
             else:
-                _, b = face_grid(face, self.face_faces, self.grid)
-        _, k_mat = self._fit_coefficients(b, mean, comps, target, want_map=True)
-        fitted = b @ face
+                pts = face_grid(face, self.face_faces, self.grid)
+        fitted = _bary_matrix(pts, self.face_faces, nv) @ face
         residual = float(np.sqrt(((fitted - target) ** 2).sum(axis=1).mean()))
-        sd = self._predictive_sd(k_mat, comps, cov_s)
+        sd = self._predictive_sd(jac, comps, cov_s)
         obs_share = 1.0 if observed is None else float(np.mean(observed))
         return Reconstruction(back.apply(face), sd, back.apply(target), back.apply(fitted), mu,
                               iterations, residual, obs_share, time.perf_counter() - t0)
+
+    def skull_predicted_face(self, skull: np.ndarray, observed: np.ndarray | None = None
+                             ) -> np.ndarray:
+        """The face (Vf, 3) mm that the skull's PCA scores alone predict, placed on the
+        skull: the "skull" fit's prior mean, i.e. the classical PCA method in the model's
+        frame (for comparisons; `reconstruct` is the prediction)."""
+        sk, back = self._in_model_frame(skull, observed)
+        mu = self.prior.predict(self.skull_scores(sk, observed)[0])[0]
+        return back.apply(self.face_pca.reconstruct(mu)[0].reshape(-1, 3))
+
+    def _in_model_frame(self, skull: np.ndarray, observed: np.ndarray | None
+                        ) -> tuple[np.ndarray, Rigid]:
+        """The skull (Vs, 3) checked and moved into the model's frame (rigid Procrustes of
+        its observed part onto the mean skull), and the motion back."""
+        sk = np.asarray(skull, dtype=np.float64)
+        if sk.shape != (len(self.skull_pca.mean) // 3, 3):
+            raise ModelError(f"The skull has {sk.shape[0]} vertices but the model's template "
+                             f"has {len(self.skull_pca.mean) // 3}; register it first.")
+        if not np.isfinite(sk[observed] if observed is not None else sk).all():
+            raise MeshError("The skull has NaN or infinite coordinates.")
+        w = None if observed is None else np.asarray(observed, dtype=np.float64)
+        to_model = procrustes(sk, self.skull_pca.mean.reshape(-1, 3), weights=w)
+        back = Rigid(to_model.rotation.T, -to_model.translation @ to_model.rotation)
+        return to_model.apply(sk), back
 
     def _local_closest(self) -> LocalClosest:
         """Local closest-point search on the face template, built once per topology (it
@@ -349,21 +440,14 @@ class HFGGRModel:
             _LOCAL_SEARCH[key] = near
         return near
 
-    def _fit_coefficients(self, b: sp.csr_matrix, mean: np.ndarray, comps: np.ndarray,
-                          target: np.ndarray, want_map: bool = False
-                          ) -> tuple[np.ndarray, np.ndarray | None]:
-        return fit_face_coefficients(b, mean, comps, self.face_pca.variances,
-                                     self.grid_noise_var, target, want_map)
-
-    def _predictive_sd(self, k_mat: np.ndarray, comps: np.ndarray, cov_s: np.ndarray
+    def _predictive_sd(self, jac: np.ndarray, comps: np.ndarray, cov_s: np.ndarray
                        ) -> np.ndarray:
         """Per-vertex SD (Vf,) mm: the cross-validated spread, widened by the skull scores'
-        uncertainty (partial skulls) carried through the PLSR and the fit."""
+        uncertainty (partial skulls) carried through the fit: jac (kf, ks) is the fitted
+        coefficients' derivative by the skull scores."""
         if not np.any(cov_s):
             return self.cv_sd_mm.copy()
-        w = self.pls.coef  # (3N, k_skull): grid = W s + c
-        cov_g = w @ cov_s @ w.T
-        cov_mu = k_mat @ cov_g @ k_mat.T
+        cov_mu = jac @ cov_s @ jac.T
         # vertex variance = sum over xyz of P_v cov_mu P_v^T
         extra = np.einsum("kvc,kl,lvc->v", comps, cov_mu, comps)
         return np.sqrt(self.cv_sd_mm**2 + np.maximum(extra, 0.0))
@@ -382,6 +466,9 @@ class HFGGRModel:
             "grid_frame": np.stack([g.forward, g.up]), "grid_targets": g.targets,
             "mean_grid_face": self.mean_grid.face, "mean_grid_bary": self.mean_grid.bary,
             "cv_sd_mm": self.cv_sd_mm,
+            "prior_x_mean": self.prior.x_mean, "prior_coef": self.prior.coef,
+            "prior_intercept": self.prior.intercept, "prior_cov": self.prior_cov,
+            "normal_cov": self.normal_cov,
         }
 
     def save(self, path: str | Path) -> Path:
@@ -410,21 +497,62 @@ class HFGGRModel:
         return load_model(path, expect_template)
 
 
-def fit_face_coefficients(b: sp.csr_matrix, mean: np.ndarray, comps: np.ndarray,
-                          variances: np.ndarray, noise_var: float, target: np.ndarray,
-                          want_map: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-    """MAP face PCA coefficients moving the grid B (mean + sum mu_i P_i) onto `target`
-    (N, 3): minimise |A mu - r|^2 / noise_var + sum mu_i^2 / variances_i, A the grid's
-    response to each mode, r = target - B mean. b (N, V) sparse; mean (V, 3); comps
-    (k, V, 3). Returns mu (k,) and, with want_map, the linear map K (k, 3N), mu = K r."""
-    k = comps.shape[0]
-    flat = comps.transpose(1, 0, 2).reshape(comps.shape[1], -1)  # (V, k*3)
-    a = (b @ flat).reshape(-1, k, 3).transpose(0, 2, 1).reshape(-1, k)  # (3N, k)
-    r = (target - b @ mean).ravel()
-    s2 = max(noise_var, 1e-12)
-    lhs = a.T @ a / s2 + np.diag(1.0 / variances)
-    mu = np.linalg.solve(lhs, a.T @ r / s2)
-    return mu, (np.linalg.solve(lhs, a.T / s2) if want_map else None)
+class _PaperFit:
+    """The paper's fit (eq. 24, regularised): the grid's 3-D residuals, independent, with
+    the cross-validated grid error as variance; prior: the face PCA's variances."""
+
+    def __init__(self, model: HFGGRModel, comps: np.ndarray, mean: np.ndarray,
+                 target: np.ndarray):
+        self.k = comps.shape[0]
+        self.flat = comps.transpose(1, 0, 2).reshape(comps.shape[1], -1)  # (V, k * 3)
+        self.mean, self.target, self.faces = mean, target, model.face_faces
+        self.s2 = max(model.grid_noise_var, 1e-12)
+        self.prior_prec = np.diag(1.0 / model.face_pca.variances)
+        self.w = model.pls.coef  # (3N, ks): the target's derivative by the skull scores
+
+    def solve(self, pts: SurfacePoints, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Coefficients (k,) with the grid at `pts` on the current face, and their
+        derivative (k, ks) by the skull scores."""
+        b = _bary_matrix(pts, self.faces, len(self.mean))
+        a = (b @ self.flat).reshape(-1, self.k, 3).transpose(0, 2, 1).reshape(-1, self.k)
+        r = (self.target - b @ self.mean).ravel()
+        h = a.T @ a / self.s2 + self.prior_prec
+        return np.linalg.solve(h, a.T @ r / self.s2), np.linalg.solve(h, a.T @ self.w / self.s2)
+
+
+class _GridFit:
+    """The "skull" fit: prior N(the face the skull scores predict, prior_cov widened by the
+    scores' uncertainty); evidence: the predicted grid's distance from the face along the
+    face normal at each grid point, with covariance normal_cov (plus the scores'
+    uncertainty carried through the PLSR, for partial skulls)."""
+
+    def __init__(self, model: HFGGRModel, scores: np.ndarray, cov_s: np.ndarray,
+                 comps: np.ndarray, mean: np.ndarray, target: np.ndarray):
+        self.k = comps.shape[0]
+        self.flat = comps.transpose(1, 0, 2).reshape(comps.shape[1], -1)  # (V, k * 3)
+        self.mean, self.target, self.faces = mean, target, model.face_faces
+        self.g = model.prior.coef  # (k, ks)
+        self.m0 = model.prior.predict(scores)[0]
+        self.p0 = np.linalg.inv(model.prior_cov + self.g @ cov_s @ self.g.T)
+        self.w = model.pls.coef.reshape(len(target), 3, -1)  # (N, 3, ks)
+        self.noise_prec = model._normal_prec
+        self.cov_s_inv = np.linalg.inv(cov_s) if np.any(cov_s) else None
+
+    def solve(self, pts: SurfacePoints, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """As `_PaperFit.solve`."""
+        b = _bary_matrix(pts, self.faces, len(self.mean))
+        nrm = _face_normals(face, self.faces, pts.face)
+        a = np.einsum("nkc,nc->nk", (b @ self.flat).reshape(-1, self.k, 3), nrm)
+        r = np.einsum("nc,nc->n", self.target - b @ self.mean, nrm)
+        dr = np.einsum("nc,nck->nk", nrm, self.w)  # (N, ks): r's derivative by the scores
+        wn = self.noise_prec
+        if self.cov_s_inv is not None:  # Woodbury: inverse of normal_cov + dr cov_s dr^T
+            cu = wn @ dr
+            wn = wn - cu @ np.linalg.solve(self.cov_s_inv + dr.T @ cu, cu.T)
+        wa = wn @ a
+        h = a.T @ wa + self.p0
+        mu = np.linalg.solve(h, wa.T @ r + self.p0 @ self.m0)
+        return mu, np.linalg.solve(h, wa.T @ dr + self.p0 @ self.g)
 
 
 def _checksum(a: np.ndarray) -> str:
@@ -443,7 +571,8 @@ def template_checksums(skull_faces: np.ndarray, face_faces: np.ndarray) -> dict[
 _REQUIRED = ("skull_faces", "face_faces", "skull_mean", "skull_components", "skull_variances",
              "face_mean", "face_components", "face_variances", "pls_x_mean", "pls_coef",
              "pls_intercept", "grid_frame", "grid_targets", "mean_grid_face",
-             "mean_grid_bary", "cv_sd_mm")
+             "mean_grid_bary", "cv_sd_mm", "prior_x_mean", "prior_coef", "prior_intercept",
+             "prior_cov", "normal_cov")
 
 
 def load_model(path: str | Path, expect_template: tuple[np.ndarray, np.ndarray] | None = None
@@ -497,7 +626,9 @@ def load_model(path: str | Path, expect_template: tuple[np.ndarray, np.ndarray] 
         PCA(data["face_mean"], data["face_components"], data["face_variances"]),
         LinearMap(data["pls_x_mean"], data["pls_coef"], data["pls_intercept"]),
         grid, float(meta["grid_noise_var"]), data["cv_sd_mm"],
-        SurfacePoints(data["mean_grid_face"], data["mean_grid_bary"]), meta)
+        SurfacePoints(data["mean_grid_face"], data["mean_grid_bary"]),
+        LinearMap(data["prior_x_mean"], data["prior_coef"], data["prior_intercept"]),
+        data["prior_cov"], data["normal_cov"], meta)
 
 
 # ===================================================================== training
@@ -637,36 +768,50 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     n_comp, cv_err = choose_pls_components(scores, y, max_pls_components, folds, seed)
     t_fit = time.perf_counter() - t0 - t_grid - t_align
     pls = fit_pls(scores, y, n_comp)
+    prior, prior_cov = skull_face_prior(scores, face_pca.scores(xf), folds, seed)
     skull_res = float(((xs - skull_pca.reconstruct(scores)) ** 2).mean())
 
-    # cross-validated spread of the whole pipeline: held-out subjects (up to cv_subjects,
-    # spread over the cohort) reconstructed by their fold's model with the same fit as at
-    # prediction time; the per-vertex RMS error is the model's uncertainty
-    cv_pick = set(np.linspace(0, s - 1, min(cv_subjects, s)).round().astype(int).tolist())
+    # cross-validation, first the grid: each subject's grid predicted by a model without
+    # it, its error (the "face" fit's noise) and its distance from the true face along the
+    # normal (the "skull" fit's noise covariance)
+    n_grid_pts = y.shape[1] // 3
     nv = data.faces.shape[1]
-    sq = np.zeros(nv)
-    grid_sq, n_grid = 0.0, 0
-    skull_oos_sq, skull_oos_n = 0.0, 0
+    normal_err = np.zeros((s, n_grid_pts))
+    grid_sq = 0.0
+    skull_oos_sq = 0.0
     n_folds = min(folds, s)
-    for fold_no, (train_idx, test_idx) in enumerate(KFold(n_folds, shuffle=True,
-                                                          random_state=seed).split(xs)):
-        report(_GRID_SHARE + (1 - _GRID_SHARE) * fold_no / n_folds,
-               f"cross-validation, fold {fold_no + 1} of {n_folds}")
+    fold_parts = []
+    for train_idx, test_idx in KFold(n_folds, shuffle=True, random_state=seed).split(xs):
         sp_ = PCA.fit(xs[train_idx], skull_explained)
         fp_ = PCA.fit(xf[train_idx], face_explained)
         held = xs[test_idx]
         skull_oos_sq += ((held - sp_.reconstruct(sp_.scores(held))) ** 2).sum()
-        skull_oos_n += held.size
         pl = fit_pls(sp_.scores(xs[train_idx]), y[train_idx], n_comp)
-        pred_grid = pl.predict(sp_.scores(xs[test_idx]))
+        pred_grid = pl.predict(sp_.scores(held))
         grid_sq += ((pred_grid - y[test_idx]) ** 2).sum()
-        n_grid += pred_grid.size
+        for t, g in zip(test_idx, pred_grid, strict=True):  # a few per fold
+            normal_err[t] = normal_distances(g.reshape(-1, 3), data.faces[t], data.face_faces)
+        fold_parts.append((train_idx, test_idx, sp_, fp_, pl))
+    normal_cov = normal_err.T @ normal_err / s
+    normal_cov += np.eye(n_grid_pts) * NORMAL_NOISE_RIDGE * float(np.mean(np.diag(normal_cov)))
+
+    # then the spread of the whole pipeline: held-out subjects (up to cv_subjects, spread
+    # over the cohort) reconstructed by their fold's model with the same fit as at
+    # prediction time; the per-vertex RMS error is the model's uncertainty
+    cv_pick = set(np.linspace(0, s - 1, min(cv_subjects, s)).round().astype(int).tolist())
+    sq = np.zeros(nv)
+    for fold_no, (train_idx, test_idx, sp_, fp_, pl) in enumerate(fold_parts):
+        report(_GRID_SHARE + (1 - _GRID_SHARE) * fold_no / n_folds,
+               f"cross-validation, fold {fold_no + 1} of {n_folds}")
+        picked = [t for t in test_idx if t in cv_pick] if uncertainty else []
+        if not picked:
+            continue
+        pr_, pr_cov = skull_face_prior(sp_.scores(xs[train_idx]), fp_.scores(xf[train_idx]),
+                                       folds, seed)
         fold = HFGGRModel(data.skull_faces, data.face_faces, sp_, fp_, pl, spec,
                           float(cv_err[n_comp - 1]), np.zeros(nv),
-                          _mean_grid(fp_, data.face_faces, spec), {})
-        for t in test_idx if uncertainty else ():  # held-out subjects, the full fit
-            if t not in cv_pick:
-                continue
+                          _mean_grid(fp_, data.face_faces, spec), pr_, pr_cov, normal_cov)
+        for t in picked:  # held-out subjects, the full fit
             face = fold.reconstruct(data.skulls[t]).vertices
             sq += ((face - data.faces[t]) ** 2).sum(axis=1)
     cv_sd = np.sqrt(sq / max(len(cv_pick), 1))
@@ -675,22 +820,22 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         "training_ids": list(data.ids), "n_subjects": s,
         "parameters": {"n_paths": n_paths, "n_steps": n_steps,
                        "skull_explained": skull_explained, "face_explained": face_explained,
-                       "pls_components": n_comp, "folds": folds, "seed": seed},
+                       "pls_components": n_comp, "folds": folds, "seed": seed,
+                       "normal_noise_ridge": NORMAL_NOISE_RIDGE},
         "pls_cv_error_mm2": cv_err.tolist(),
         # out-of-sample: how far a new skull lies from the PCA span, per coordinate (mm^2)
-        "skull_residual_var": max(skull_oos_sq / max(skull_oos_n, 1), skull_res, 1e-6),
+        "skull_residual_var": max(skull_oos_sq / max(xs.size, 1), skull_res, 1e-6),
         "skull_modes": skull_pca.n_modes, "face_modes": face_pca.n_modes,
         "seconds": {"grids": t_grid, "align": t_align, "fit": t_fit,
                     "cross_validation": time.perf_counter() - t0 - t_grid - t_align - t_fit,
                     "total": time.perf_counter() - t0},
     }
     return HFGGRModel(data.skull_faces, data.face_faces, skull_pca, face_pca, pls, spec,
-                      grid_sq / max(n_grid, 1), cv_sd,
-                      _mean_grid(face_pca, data.face_faces, spec), meta)
+                      grid_sq / max(y.size, 1), cv_sd,
+                      _mean_grid(face_pca, data.face_faces, spec), prior, prior_cov,
+                      normal_cov, meta)
 
 
 def _mean_grid(face_pca: PCA, faces: np.ndarray, spec: GridSpec) -> SurfacePoints:
     """The grid's surface points on the PCA mean face: where the fit starts."""
-    mesh = TriMesh(face_pca.mean.reshape(-1, 3), faces)
-    return geodesic_grid(mesh, spec.nose_tip, spec.frame, n_paths=spec.n_paths,
-                         n_steps=spec.n_steps, targets=spec.targets, step=spec.step).surface
+    return face_grid(face_pca.mean.reshape(-1, 3), faces, spec)

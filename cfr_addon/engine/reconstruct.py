@@ -49,14 +49,15 @@ def initial_alignment(template: TriMesh, target: TriMesh) -> Rigid:
 
 def reconstruct_skull(model: HFGGRModel, skull: TriMesh, *,
                       landmarks: tuple[np.ndarray, np.ndarray] | None = None,
-                      max_unmatched: float = 0.5, refuse_bad: bool = True
-                      ) -> SkullReconstruction:
+                      max_unmatched: float = 0.5, refuse_bad: bool = True,
+                      prior: str = "skull") -> SkullReconstruction:
     """Predict the face of a raw skull mesh (mm, face toward -Y, +Z up).
 
     landmarks: optional (template skull vertex indices (L,), points on the input (L, 3))
     for the initial alignment and the registration. max_unmatched: the share of the template
     allowed without bone (a skull without mandible lacks ~12 %). refuse_bad: raise MeshError
-    when the registration report fails, instead of predicting from a bad fit.
+    when the registration report fails, instead of predicting from a bad fit. prior: the
+    model's fit, "skull" (default) or "face" (the paper's); see `HFGGRModel.reconstruct`.
     """
     if skull.n_faces == 0 or not np.isfinite(skull.vertices).all():
         raise MeshError("The skull mesh is empty or has NaN coordinates.")
@@ -76,7 +77,7 @@ def reconstruct_skull(model: HFGGRModel, skull: TriMesh, *,
         raise MeshError(reg.quality.describe() + "; give landmarks or check the skull's units "
                         "and orientation (face toward -Y, +Z up).")
     # the model aligns the registered skull to its frame and answers in the input's frame
-    pred = model.reconstruct(reg.vertices, observed=reg.matched)
+    pred = model.reconstruct(reg.vertices, observed=reg.matched, prior=prior)
     face = TriMesh(pred.vertices, model.face_faces)
     return SkullReconstruction(face, pred.sd_mm, reg.vertices, reg.matched, rigid, reg.quality,
                                pred)

@@ -1,9 +1,13 @@
 """Leave-one-out validation of reconstruction methods on a cohort in correspondence, as the
 HF-GGR paper's section 4 (its Tables 1, 4 and 5), methods side by side on the same folds:
 
-- "hfggr": this product's HF-GGR model (model.py);
+- "hfggr": this product's HF-GGR model (model.py), with its default fit (the skull-predicted
+  face as prior, the grid as evidence);
+- "hfggr_paper": the same model with the paper's fit (face PCA prior);
 - "pca": the classical PCA method: linear regression from skull PCA scores to face PCA
-  scores over whole faces (ridge-stabilised least squares);
+  scores over whole faces (ridge-stabilised least squares), in the cohort's own frame;
+- "pca_aligned": the same regression in the HF-GGR model's frame (every subject rigidly
+  aligned to the mean skull, as any skull in any pose must be): the "hfggr" fit's prior;
 - "dense_plsr": PLSR from skull PCA scores to all face vertices (the "all points" model);
 - "mean_face": the mean training face (no skull information at all).
 
@@ -26,12 +30,15 @@ from .model import (
     TrainingData,
     choose_pls_components,
     fit_pls,
+    fit_ridge,
     train,
     training_grids,
 )
 from .similarity import deviation_map
 
-METHODS = ("hfggr", "pca", "dense_plsr", "mean_face")
+METHODS = ("hfggr", "hfggr_paper", "pca", "pca_aligned", "dense_plsr", "mean_face")
+#: the methods that the fold's HF-GGR model computes
+_MODEL_METHODS = ("hfggr", "hfggr_paper", "pca_aligned")
 
 
 @dataclass(frozen=True)
@@ -71,9 +78,7 @@ def _baselines(data: TrainingData, train_idx: np.ndarray, skull_explained: float
     sk = PCA.fit(xs, skull_explained)
     fa = PCA.fit(xf, face_explained)
     zs, zf = sk.scores(xs), fa.scores(xf)
-    # classical PCA method: ridge regression of face scores on skull scores
-    lam = 1e-3 * np.trace(zs.T @ zs) / max(zs.shape[1], 1)
-    w = np.linalg.solve(zs.T @ zs + lam * np.eye(zs.shape[1]), zs.T @ zf)
+    w = fit_ridge(zs, zf)  # classical PCA method: face scores regressed on skull scores
     # dense PLSR on all face vertices, computed exactly in the basis of all face PCA modes
     # (the vertices lie in their span and PLS only sees X^T Y: the same fit up to NIPALS
     # tolerance, 1e-3 relative, and thousands of times faster)
@@ -83,7 +88,8 @@ def _baselines(data: TrainingData, train_idx: np.ndarray, skull_explained: float
     dense_s = fit_pls(zs, zall, k)
     mean_face = xf.mean(axis=0).reshape(nv, 3)
     return {
-        "pca": lambda skull: fa.reconstruct(sk.scores(skull.ravel()) @ w)[0].reshape(nv, 3),
+        "pca": lambda skull: fa.reconstruct(w.predict(sk.scores(skull.ravel())))[0].reshape(
+            nv, 3),
         "dense_plsr": lambda skull: full.reconstruct(
             dense_s.predict(sk.scores(skull.ravel())))[0].reshape(nv, 3),
         "mean_face": lambda skull: mean_face,
@@ -120,7 +126,7 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
         sub = TrainingData(data.skulls[tr], data.faces[tr], data.skull_faces,
                            data.face_faces, tuple(data.ids[j] for j in tr), data.nose_tip)
         preds: dict[str, tuple[np.ndarray, float, float, dict]] = {}
-        if "hfggr" in methods:
+        if set(methods) & set(_MODEL_METHODS):
             t1 = time.perf_counter()
             model: HFGGRModel = train(sub, n_paths=n_paths, n_steps=n_steps,
                                       skull_explained=skull_explained,
@@ -128,11 +134,17 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
                                       max_pls_components=max_components, seed=seed,
                                       grids=(grids[tr], spec), uncertainty=False)
             t_train = time.perf_counter() - t1 + t_grids * (n - 1) / n
-            rec = model.reconstruct(data.skulls[i])
-            preds["hfggr"] = (rec.vertices, rec.seconds, t_train,
-                              {"iterations": rec.iterations, "grid_residual_mm":
-                               rec.residual_mm, "mean_sd_mm": float(rec.sd_mm.mean())})
-        others = [m for m in methods if m != "hfggr"]
+            for m, fit in (("hfggr", "skull"), ("hfggr_paper", "face")):
+                if m in methods:
+                    rec = model.reconstruct(data.skulls[i], prior=fit)
+                    preds[m] = (rec.vertices, rec.seconds, t_train,
+                                {"iterations": rec.iterations, "grid_residual_mm":
+                                 rec.residual_mm, "mean_sd_mm": float(rec.sd_mm.mean())})
+            if "pca_aligned" in methods:
+                t2 = time.perf_counter()
+                face = model.skull_predicted_face(data.skulls[i])
+                preds["pca_aligned"] = (face, time.perf_counter() - t2, t_train, {})
+        others = [m for m in methods if m not in _MODEL_METHODS]
         if others:
             t1 = time.perf_counter()
             fns = _baselines(data, tr, skull_explained, face_explained, max_components, seed)
