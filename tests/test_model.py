@@ -125,6 +125,19 @@ def test_skull_fit_goes_from_its_prior_to_the_grid_as_their_weights_change(split
         model.reconstruct(skull, prior="grid")
 
 
+@pytest.mark.parametrize("fit", ["skull", "face"])
+def test_a_tiny_change_of_the_skull_makes_a_tiny_change_of_the_face(split, model, fit):
+    """The fit settles on one face: it does not cycle between closest points (with facet
+    normals the skull fit did, and 1e-4 mm of input noise moved faces by millimetres)."""
+    data, _, test = split
+    for i in test:
+        skull = data.skulls[i]
+        noise = 1e-4 * np.random.default_rng(int(i)).normal(size=skull.shape)
+        a = model.reconstruct(skull, prior=fit)
+        b = model.reconstruct(skull + noise, prior=fit)
+        assert a.iterations < 30 and np.abs(a.vertices - b.vertices).max() < 0.02
+
+
 def test_save_load_round_trip_is_bit_identical(split, model, tmp_path):
     data, _, test = split
     path = model.save(tmp_path / "m.npz")

@@ -79,11 +79,6 @@ FORMAT_VERSION = 2
 #: it; Ledoit-Wolf's own shrinkage (0.06) 3.09 mm against 2.97 for 0.3 on 40 folds.
 NORMAL_NOISE_RIDGE = 0.3
 FITS = ("skull", "face")
-#: Closest-point iterations of the "skull" fit. Its fixed point is not unique (closest
-#: points only pin the normal direction, so they slide along the face and the coefficients
-#: circle within ~0.2 mm on some subjects instead of settling); the error does not depend on
-#: when it stops (8 demo subjects: 1 iteration 2.61 mm, 5: 2.64, 30: 2.60, 100: 2.63).
-SKULL_FIT_ITERATIONS = 12
 SOFTWARE_VERSION = "0.1.0"
 
 
@@ -247,16 +242,20 @@ def face_grid(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec) -> Surfac
 def normal_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
                      ) -> np.ndarray:
     """Signed distance (N,) mm of points (N, 3) from a surface (vertices (V, 3), faces),
-    along the surface normal at each point's closest surface point (+ outside)."""
+    along the surface normal (see `smooth_normals`) at each point's closest surface point
+    (+ outside)."""
     mesh = TriMesh(vertices, faces)
     pts, _ = closest_points(mesh, points)
-    return np.einsum("nc,nc->n", points - pts.xyz(mesh), mesh.face_normals[pts.face])
+    return np.einsum("nc,nc->n", points - pts.xyz(mesh), smooth_normals(mesh, pts))
 
 
-def _face_normals(vertices: np.ndarray, faces: np.ndarray, which: np.ndarray) -> np.ndarray:
-    """Unit normals (K, 3) of the faces `which` (K,) only (the fit needs a few hundred)."""
-    t = vertices[faces[which]]
-    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+def smooth_normals(mesh: TriMesh, pts: SurfacePoints) -> np.ndarray:
+    """Unit normals (K, 3) at surface points: the vertex normals interpolated there. The
+    fit needs normals that turn continuously as its closest points move: with the facets'
+    own normals a closest point crossing an edge flips the normal, and the fit cycled (a
+    1e-4 mm change of the skull moved the face by up to 5.8 mm); with these it settles in
+    6-13 iterations and the same change moves it by 0.002 mm."""
+    n = pts.interpolate(mesh, mesh.vertex_normals)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
@@ -367,8 +366,7 @@ class HFGGRModel:
         if prior not in FITS:
             raise ValueError(f"prior must be one of {FITS}")
         if max_iterations is None:
-            max_iterations = 4 if update == "geodesic" else SKULL_FIT_ITERATIONS \
-                if prior == "skull" else 30
+            max_iterations = 4 if update == "geodesic" else 30
         t0 = time.perf_counter()
         sk, back = self._in_model_frame(skull, observed)
         scores, cov_s = self.skull_scores(sk, observed)
@@ -541,7 +539,7 @@ class _GridFit:
     def solve(self, pts: SurfacePoints, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As `_PaperFit.solve`."""
         b = _bary_matrix(pts, self.faces, len(self.mean))
-        nrm = _face_normals(face, self.faces, pts.face)
+        nrm = smooth_normals(TriMesh(face, self.faces), pts)
         a = np.einsum("nkc,nc->nk", (b @ self.flat).reshape(-1, self.k, 3), nrm)
         r = np.einsum("nc,nc->n", self.target - b @ self.mean, nrm)
         dr = np.einsum("nc,nck->nk", nrm, self.w)  # (N, ks): r's derivative by the scores
