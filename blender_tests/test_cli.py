@@ -372,7 +372,7 @@ def test_crossval_all_methods_with_workers(demo, tmp_path):
                      r"hfggr [\d.]+, .*\| elapsed \d+:\d\d \| ETA \d+:\d\d$", r.stdout, re.M)
     assert re.search(r"^\[1/1 task 1/2\] demo006: fold done", r.stdout, re.M)
     rep = json.loads((cv / "report.json").read_text())
-    assert set(rep["summary"]["methods"]) == {"hfggr", "hfggr_paper", "pca", "pca_aligned",
+    assert set(rep["summary"]["methods"]) == {"hfggr", "hfggr_paper", "pca", "skull_prior",
                                               "dense_plsr", "mean_face"}
     assert rep["summary"]["n_subjects"] == 3
     rows = csv_rows(cv / "cases.csv")

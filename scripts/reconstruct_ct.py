@@ -3,7 +3,7 @@
 a model trained on the SYNTHETIC demo cohort, and compare it with the CT's real skin.
 
     .venv/bin/python scripts/reconstruct_ct.py [--subjects 60] [--resolution 3.0]
-        [--json out/ct_reconstruction.json] [--png docs/reconstruction/ct.png]
+        [--fit skull|face] [--json out/ct_reconstruction.json] [--png docs/reconstruction/ct.png]
 
 The skull was never seen by the model, comes from a real scanner, and has no mandible (the
 scan stops at the upper teeth), so the template's mandible is left unmatched and predicted
@@ -33,20 +33,22 @@ from tests.support.ct import ct_bone, ct_skin  # noqa: E402
 SMOOTHING_MM = 6.0
 
 
-def run(subjects: int = 60, resolution: float = 3.0, seed: int = 0) -> dict:
+def run(subjects: int = 60, resolution: float = 3.0, seed: int = 0, fit: str = "skull"
+        ) -> dict:
     t0 = time.perf_counter()
     bone, skin = ct_bone(2), ct_skin(2)
     cohort = demo_cohort(subjects, seed=seed, resolution=resolution)
     model = train(TrainingData.from_cohort(cohort), seed=seed)
     t_train = time.perf_counter() - t0
     t1 = time.perf_counter()
-    out = reconstruct_skull(model, bone, refuse_bad=False)
+    out = reconstruct_skull(model, bone, refuse_bad=False, prior=fit)
     t_rec = time.perf_counter() - t1
     ev = evaluate(skin, out.face, smoothing_mm=SMOOTHING_MM)
     summary = ev.summary()
     return {
         "note": "model trained on the SYNTHETIC demo cohort; skull and skin from the real CT",
         "cohort": {"subjects": subjects, "resolution_mm": resolution, "seed": seed},
+        "fit": fit,
         "bone_vertices": bone.n_vertices, "skin_vertices": skin.n_vertices,
         "registration": {"ok": out.quality.ok, "report": out.quality.describe(),
                          "unmatched_share": float(1 - out.matched.mean())},
@@ -93,10 +95,12 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--subjects", type=int, default=60)
     ap.add_argument("--resolution", type=float, default=3.0)
+    ap.add_argument("--fit", choices=("skull", "face"), default="skull",
+                    help="the model's fit (see HFGGRModel.reconstruct)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--png", type=Path)
     a = ap.parse_args(argv)
-    res = run(a.subjects, a.resolution)
+    res = run(a.subjects, a.resolution, fit=a.fit)
     ev = res["evaluation"]
     dev = ev["deviation_mm"]["overall"]
     print(res["registration"]["report"])

@@ -90,7 +90,8 @@ def test_ridge_and_the_skull_prior_recover_a_linear_relation():
     lin = fit_ridge(x, y, rel_lambda=0.0)
     assert np.allclose(lin.coef, w) and np.allclose(lin.predict(x), y)
     noisy = y + 0.3 * rng.normal(size=y.shape)
-    prior, cov = skull_face_prior(x, noisy, folds=5)
+    prior, cov, k = skull_face_prior(x, noisy, folds=5)
+    assert k >= 3  # at least the rank of the relation
     assert np.abs(prior.coef - w).max() < 0.1
     # the cross-validated error covariance is about the noise's, 0.09 I (plus the floor)
     assert np.allclose(cov, 0.09 * np.eye(3), atol=0.04)
@@ -118,9 +119,17 @@ def test_skull_fit_goes_from_its_prior_to_the_grid_as_their_weights_change(split
     skull = data.skulls[test[0]]
     prior_only = replace(model, normal_cov=model.normal_cov * 1e9).reconstruct(skull)
     assert np.abs(prior_only.vertices - model.skull_predicted_face(skull)).max() < 1e-3
-    both = model.reconstruct(skull)
-    grid_only = replace(model, prior_cov=model.prior_cov * 1e6).reconstruct(skull)
-    assert grid_only.residual_mm < both.residual_mm < prior_only.residual_mm
+    # moving the prior's mean by 2 SD of each face mode moves the face; with a flat prior
+    # the grid alone decides and the prior's mean no longer matters
+    shift = 2.0 * np.sqrt(model.face_pca.variances)
+    moved = replace(model.prior, intercept=model.prior.intercept + shift)
+    both = model.reconstruct(skull).vertices
+    both_moved = replace(model, prior=moved).reconstruct(skull).vertices
+    assert np.linalg.norm(both - both_moved, axis=1).mean() > 1.0
+    flat = replace(model, prior_cov=model.prior_cov * 1e8)
+    grid_only = flat.reconstruct(skull).vertices
+    grid_only_moved = replace(flat, prior=moved).reconstruct(skull).vertices
+    assert np.linalg.norm(grid_only - grid_only_moved, axis=1).mean() < 0.05
     with pytest.raises(ValueError, match="prior must be"):
         model.reconstruct(skull, prior="grid")
 

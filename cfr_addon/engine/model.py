@@ -19,11 +19,11 @@ moving. Two fits (`reconstruct(prior=...)`):
 - "face", the paper's: the prior is the face PCA's (variances), the grid residuals are 3-D
   and independent with the cross-validated grid error as variance;
 - "skull", the default (an improvement measured in docs/reconstruction.md): the prior is the
-  face the skull itself predicts (the classical PCA method's regression of face scores on
-  skull scores, with its cross-validated error covariance), and the grid is evidence on top
-  of it, through each point's distance from the face along the normal (closest points only
-  pin that direction) with the cross-validated covariance of those distances (grid errors
-  are smooth fields: 600 points carry about 7 independent observations).
+  face the skull itself predicts (PLSR of face PCA scores on skull PCA scores, with its
+  cross-validated error covariance), and the grid is evidence on top of it, through each
+  point's distance from the face along the normal (closest points only pin that
+  direction) with the cross-validated covariance of those distances (grid errors are
+  smooth fields: 600 points carry about 7 independent observations).
 
 Partial skulls: skull PCA scores are estimated from the observed template vertices only (a
 Gaussian posterior under the PCA prior); the posterior covariance is carried through the
@@ -181,19 +181,33 @@ def fit_ridge(x: np.ndarray, y: np.ndarray, rel_lambda: float = 1e-3) -> LinearM
 
 
 def skull_face_prior(skull_scores: np.ndarray, face_scores: np.ndarray, folds: int = 5,
-                     seed: int = 0) -> tuple[LinearMap, np.ndarray]:
-    """The face a skull predicts, as the prior of the "skull" fit: the ridge map from skull
-    scores (S, ks) to face scores (S, kf), and the K-fold cross-validated covariance
-    (kf, kf) of its error (floored on the diagonal by 1e-3 of its mean, so it stays
-    invertible when there are fewer subjects than modes)."""
+                     seed: int = 0, n_components: int | None = None, max_components: int = 15
+                     ) -> tuple[LinearMap, np.ndarray, int]:
+    """The face a skull predicts, as the prior of the "skull" fit: PLSR from skull scores
+    (S, ks) to face scores (S, kf) with n_components (default: chosen by K-fold
+    cross-validation), the K-fold cross-validated covariance (kf, kf) of its error (floored
+    on the diagonal by 1e-3 of its mean, so it stays invertible when there are fewer
+    subjects than modes), and the number of components.
+
+    Why PLSR and not the classical PCA method's least squares: both predict the demo
+    cohort's held-out faces about equally well (20 folds: 2.89 and 2.86 mm with the grid),
+    but the real CT skull lies far outside the training skulls (Hotelling T^2 of its scores
+    223 against a median of 18) and least squares extrapolated its face badly (global
+    similarity to the real skin 0.23 against 0.59 with PLSR's few components)."""
+    folds = min(folds, len(skull_scores) // 2)
+    if folds < 2:  # too few subjects to cross-validate: the face scores' own spread
+        spread = np.diag(np.var(face_scores, axis=0, ddof=1) + 1e-12)
+        return fit_pls(skull_scores, face_scores, n_components or 1), spread, n_components or 1
+    if n_components is None:
+        n_components, _ = choose_pls_components(skull_scores, face_scores, max_components,
+                                                folds, seed)
     err = np.zeros_like(face_scores)
-    for tr, te in KFold(min(folds, len(skull_scores)), shuffle=True,
-                        random_state=seed).split(skull_scores):
-        err[te] = fit_ridge(skull_scores[tr], face_scores[tr]).predict(skull_scores[te]) \
-            - face_scores[te]
+    for tr, te in KFold(folds, shuffle=True, random_state=seed).split(skull_scores):
+        err[te] = fit_pls(skull_scores[tr], face_scores[tr], n_components).predict(
+            skull_scores[te]) - face_scores[te]
     cov = err.T @ err / max(len(err), 1)
     cov += np.eye(len(cov)) * 1e-3 * max(float(np.trace(cov)) / max(len(cov), 1), 1e-12)
-    return fit_ridge(skull_scores, face_scores), cov
+    return fit_pls(skull_scores, face_scores, n_components), cov, n_components
 
 
 def choose_pls_components(x: np.ndarray, y: np.ndarray, max_components: int = 15,
@@ -404,8 +418,8 @@ class HFGGRModel:
     def skull_predicted_face(self, skull: np.ndarray, observed: np.ndarray | None = None
                              ) -> np.ndarray:
         """The face (Vf, 3) mm that the skull's PCA scores alone predict, placed on the
-        skull: the "skull" fit's prior mean, i.e. the classical PCA method in the model's
-        frame (for comparisons; `reconstruct` is the prediction)."""
+        skull: the "skull" fit's prior mean (for comparisons: what the grid adds to it;
+        `reconstruct` is the prediction)."""
         sk, back = self._in_model_frame(skull, observed)
         mu = self.prior.predict(self.skull_scores(sk, observed)[0])[0]
         return back.apply(self.face_pca.reconstruct(mu)[0].reshape(-1, 3))
@@ -766,7 +780,8 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     n_comp, cv_err = choose_pls_components(scores, y, max_pls_components, folds, seed)
     t_fit = time.perf_counter() - t0 - t_grid - t_align
     pls = fit_pls(scores, y, n_comp)
-    prior, prior_cov = skull_face_prior(scores, face_pca.scores(xf), folds, seed)
+    prior, prior_cov, prior_comp = skull_face_prior(scores, face_pca.scores(xf), folds, seed,
+                                                    max_components=max_pls_components)
     skull_res = float(((xs - skull_pca.reconstruct(scores)) ** 2).mean())
 
     # cross-validation, first the grid: each subject's grid predicted by a model without
@@ -804,8 +819,8 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         picked = [t for t in test_idx if t in cv_pick] if uncertainty else []
         if not picked:
             continue
-        pr_, pr_cov = skull_face_prior(sp_.scores(xs[train_idx]), fp_.scores(xf[train_idx]),
-                                       folds, seed)
+        pr_, pr_cov, _ = skull_face_prior(sp_.scores(xs[train_idx]),
+                                          fp_.scores(xf[train_idx]), folds, seed, prior_comp)
         fold = HFGGRModel(data.skull_faces, data.face_faces, sp_, fp_, pl, spec,
                           float(cv_err[n_comp - 1]), np.zeros(nv),
                           _mean_grid(fp_, data.face_faces, spec), pr_, pr_cov, normal_cov)
@@ -819,7 +834,8 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         "parameters": {"n_paths": n_paths, "n_steps": n_steps,
                        "skull_explained": skull_explained, "face_explained": face_explained,
                        "pls_components": n_comp, "folds": folds, "seed": seed,
-                       "normal_noise_ridge": NORMAL_NOISE_RIDGE},
+                       "normal_noise_ridge": NORMAL_NOISE_RIDGE,
+                       "prior_pls_components": prior_comp},
         "pls_cv_error_mm2": cv_err.tolist(),
         # out-of-sample: how far a new skull lies from the PCA span, per coordinate (mm^2)
         "skull_residual_var": max(skull_oos_sq / max(xs.size, 1), skull_res, 1e-6),

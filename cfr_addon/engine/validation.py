@@ -6,8 +6,9 @@ HF-GGR paper's section 4 (its Tables 1, 4 and 5), methods side by side on the sa
 - "hfggr_paper": the same model with the paper's fit (face PCA prior);
 - "pca": the classical PCA method: linear regression from skull PCA scores to face PCA
   scores over whole faces (ridge-stabilised least squares), in the cohort's own frame;
-- "pca_aligned": the same regression in the HF-GGR model's frame (every subject rigidly
-  aligned to the mean skull, as any skull in any pose must be): the "hfggr" fit's prior;
+- "skull_prior": the "hfggr" fit's prior alone (PLSR from skull PCA scores to face PCA
+  scores, in the HF-GGR model's frame: every subject rigidly aligned to the mean skull, as
+  any skull in any pose must be), i.e. what the geodesic grid adds to it;
 - "dense_plsr": PLSR from skull PCA scores to all face vertices (the "all points" model);
 - "mean_face": the mean training face (no skull information at all).
 
@@ -36,9 +37,9 @@ from .model import (
 )
 from .similarity import deviation_map
 
-METHODS = ("hfggr", "hfggr_paper", "pca", "pca_aligned", "dense_plsr", "mean_face")
+METHODS = ("hfggr", "hfggr_paper", "pca", "skull_prior", "dense_plsr", "mean_face")
 #: the methods that the fold's HF-GGR model computes
-_MODEL_METHODS = ("hfggr", "hfggr_paper", "pca_aligned")
+_MODEL_METHODS = ("hfggr", "hfggr_paper", "skull_prior")
 
 
 @dataclass(frozen=True)
@@ -140,10 +141,10 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
                     preds[m] = (rec.vertices, rec.seconds, t_train,
                                 {"iterations": rec.iterations, "grid_residual_mm":
                                  rec.residual_mm, "mean_sd_mm": float(rec.sd_mm.mean())})
-            if "pca_aligned" in methods:
+            if "skull_prior" in methods:
                 t2 = time.perf_counter()
                 face = model.skull_predicted_face(data.skulls[i])
-                preds["pca_aligned"] = (face, time.perf_counter() - t2, t_train, {})
+                preds["skull_prior"] = (face, time.perf_counter() - t2, t_train, {})
         others = [m for m in methods if m not in _MODEL_METHODS]
         if others:
             t1 = time.perf_counter()
