@@ -535,8 +535,9 @@ class _PaperFit:
 class _GridFit:
     """The "skull" fit: prior N(the face the skull scores predict, prior_cov widened by the
     scores' uncertainty); evidence: the predicted grid's distance from the face along the
-    face normal at each grid point, with covariance normal_cov (plus the scores'
-    uncertainty carried through the PLSR, for partial skulls)."""
+    normal (`smooth_normals`) at each grid point's closest point, with covariance
+    normal_cov (plus the scores' uncertainty carried through the PLSR, for partial
+    skulls)."""
 
     def __init__(self, model: HFGGRModel, scores: np.ndarray, cov_s: np.ndarray,
                  comps: np.ndarray, mean: np.ndarray, target: np.ndarray):
@@ -806,6 +807,9 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
             normal_err[t] = normal_distances(g.reshape(-1, 3), data.faces[t], data.face_faces)
         fold_parts.append((train_idx, test_idx, sp_, fp_, pl))
     normal_cov = normal_err.T @ normal_err / s
+    ev = np.linalg.eigvalsh(normal_cov)
+    # how many independent observations the grid's errors amount to (participation ratio)
+    n_independent = float(ev.sum() ** 2 / max(float((ev**2).sum()), 1e-300))
     normal_cov += np.eye(n_grid_pts) * NORMAL_NOISE_RIDGE * float(np.mean(np.diag(normal_cov)))
 
     # then the spread of the whole pipeline: held-out subjects (up to cv_subjects, spread
@@ -837,6 +841,8 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
                        "normal_noise_ridge": NORMAL_NOISE_RIDGE,
                        "prior_pls_components": prior_comp},
         "pls_cv_error_mm2": cv_err.tolist(),
+        "grid_normal_error": {"rms_mm": float(np.sqrt(np.mean(normal_err**2))),
+                              "independent_observations": n_independent},
         # out-of-sample: how far a new skull lies from the PCA span, per coordinate (mm^2)
         "skull_residual_var": max(skull_oos_sq / max(xs.size, 1), skull_res, 1e-6),
         "skull_modes": skull_pca.n_modes, "face_modes": face_pca.n_modes,
