@@ -36,6 +36,11 @@ HELD = ("demo012", "demo013")
 FAST = ("--geodesics", "24", "--iso", "12")
 
 
+#: How close the CLI's face is to the engine's for the same skull file, mm: the CLI reads it
+#: through Blender's importers (float32, unit conversion), and the fit stops once the face
+#: moves less than 0.05 mm, so inputs a float32 rounding apart land up to ~0.01 mm apart.
+FIT_ATOL_MM = 0.02
+
 def cli(*args, py=sys.executable) -> subprocess.CompletedProcess:
     """Run cfr.py. Others commit to this checkout while the suite runs, and a new commit
     between two runs rightly refuses --resume (the git commit is part of a run's
@@ -209,7 +214,7 @@ def test_train_then_a_batch_with_bad_files(demo, batch_dir, tmp_path):
         want = m.reconstruct(read_mesh(skulls / f"{i}_skull.ply").vertices).vertices
         got = read_mesh(rec_out / f"{i}_skull" / f"{i}_skull_face.ply")
         assert np.array_equal(got.faces, m.face_faces)
-        np.testing.assert_allclose(got.vertices, want, atol=2e-3)
+        np.testing.assert_allclose(got.vertices, want, atol=FIT_ATOL_MM)
         assert rec[f"{i}_skull"]["row"]["correspondence"] == "template"
 
     # --resume: nothing finished is done again (records and files untouched)
@@ -466,7 +471,7 @@ def test_units_are_converted_and_recorded(demo, tmp_path, fresh_scene):
     model = HFGGRModel.load(out / "model.npz")
     want = model.reconstruct(mm.vertices).vertices
     got = read_mesh(res / "skull_cm" / "skull_cm_face.obj")  # written in cm, like the input
-    np.testing.assert_allclose(got.vertices * 10.0, want, atol=5e-3)
+    np.testing.assert_allclose(got.vertices * 10.0, want, atol=FIT_ATOL_MM)
     rec = records(res)["skull_cm"]
     assert rec["parameters"]["units"] == "cm" and rec["result"]["units"] == "cm"
     assert rec["result"]["skull"]["bbox_mm"][1] == pytest.approx(mm.vertices.max(0), abs=1e-3)
@@ -492,7 +497,7 @@ def test_obj_through_blender_and_the_skull_size_checks(demo, tmp_path):
     assert rec["as_obj"]["row"]["correspondence"] == "template"
     want = HFGGRModel.load(model).reconstruct(mm.vertices).vertices
     got = read_mesh(res / "as_obj" / "as_obj_face.ply").vertices
-    np.testing.assert_allclose(got, want, atol=2e-3)
+    np.testing.assert_allclose(got, want, atol=FIT_ATOL_MM)
     # a warning reaches the progress line, cases.csv and report.html
     assert re.search(r"\] large: ok .*- warning: the skull is 1\.5 times", r.stdout)
     rows = {x["id"]: x for x in csv_rows(res / "cases.csv")}
