@@ -268,7 +268,7 @@ def smooth_normals(mesh: TriMesh, pts: SurfacePoints) -> np.ndarray:
     fit needs normals that turn continuously as its closest points move: with the facets'
     own normals a closest point crossing an edge flips the normal, and the fit cycled (a
     1e-4 mm change of the skull moved the face by up to 5.8 mm); with these it settles in
-    6-13 iterations and the same change moves it by 0.002 mm."""
+    6-16 iterations (median 9) and the same change moves it by at most 0.008 mm."""
     n = pts.interpolate(mesh, mesh.vertex_normals)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
