@@ -70,6 +70,7 @@ from cfr_addon.engine.landmarks import Frame, prepare_face  # noqa: E402
 from cfr_addon.engine.mesh import MeshError, TriMesh  # noqa: E402
 from cfr_addon.engine.meshio import write_obj  # noqa: E402
 from cfr_addon.engine.model import (  # noqa: E402
+    FITS,
     SOFTWARE_VERSION,
     HFGGRModel,
     ModelError,
@@ -1903,7 +1904,7 @@ def parser() -> argparse.ArgumentParser:
                    help="auto: skip registration for skulls in the model's template topology")
     r.add_argument("--max-unmatched", type=float, default=0.5,
                    help="share of the template skull allowed without bone")
-    r.add_argument("--fit", choices=("skull", "face"), default="skull",
+    r.add_argument("--fit", choices=FITS, default="skull",
                    help="skull: the skull-predicted face as prior, the geodesic grid as "
                    "evidence (default, more accurate); face: the HF-GGR paper's fit (face "
                    "PCA prior only)")

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfr_addon.engine.cohort import demo_cohort  # noqa: E402
 from cfr_addon.engine.evaluation import evaluate  # noqa: E402
-from cfr_addon.engine.model import TrainingData, train  # noqa: E402
+from cfr_addon.engine.model import FITS, TrainingData, train  # noqa: E402
 from cfr_addon.engine.reconstruct import reconstruct_skull  # noqa: E402
 from tests.support.ct import ct_bone, ct_skin  # noqa: E402
 
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--subjects", type=int, default=60)
     ap.add_argument("--resolution", type=float, default=3.0)
-    ap.add_argument("--fit", choices=("skull", "face"), default="skull",
+    ap.add_argument("--fit", choices=FITS, default="skull",
                     help="the model's fit (see HFGGRModel.reconstruct)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--png", type=Path)

@@ -509,15 +509,23 @@ class HFGGRModel:
         return load_model(path, expect_template)
 
 
-class _PaperFit:
-    """The paper's fit (eq. 24, regularised): the grid's 3-D residuals, independent, with
-    the cross-validated grid error as variance; prior: the face PCA's variances."""
+class _Fit:
+    """What both fits hold: face modes comps (k, V, 3), mean (V, 3), target grid (N, 3)."""
 
     def __init__(self, model: HFGGRModel, comps: np.ndarray, mean: np.ndarray,
                  target: np.ndarray):
         self.k = comps.shape[0]
         self.flat = comps.transpose(1, 0, 2).reshape(comps.shape[1], -1)  # (V, k * 3)
         self.mean, self.target, self.faces = mean, target, model.face_faces
+
+
+class _PaperFit(_Fit):
+    """The paper's fit (eq. 24, regularised): the grid's 3-D residuals, independent, with
+    the cross-validated grid error as variance; prior: the face PCA's variances."""
+
+    def __init__(self, model: HFGGRModel, comps: np.ndarray, mean: np.ndarray,
+                 target: np.ndarray):
+        super().__init__(model, comps, mean, target)
         self.s2 = max(model.grid_noise_var, 1e-12)
         self.prior_prec = np.diag(1.0 / model.face_pca.variances)
         self.w = model.pls.coef  # (3N, ks): the target's derivative by the skull scores
@@ -532,7 +540,7 @@ class _PaperFit:
         return np.linalg.solve(h, a.T @ r / self.s2), np.linalg.solve(h, a.T @ self.w / self.s2)
 
 
-class _GridFit:
+class _GridFit(_Fit):
     """The "skull" fit: prior N(the face the skull scores predict, prior_cov widened by the
     scores' uncertainty); evidence: the predicted grid's distance from the face along the
     normal (`smooth_normals`) at each grid point's closest point, with covariance
@@ -541,9 +549,7 @@ class _GridFit:
 
     def __init__(self, model: HFGGRModel, scores: np.ndarray, cov_s: np.ndarray,
                  comps: np.ndarray, mean: np.ndarray, target: np.ndarray):
-        self.k = comps.shape[0]
-        self.flat = comps.transpose(1, 0, 2).reshape(comps.shape[1], -1)  # (V, k * 3)
-        self.mean, self.target, self.faces = mean, target, model.face_faces
+        super().__init__(model, comps, mean, target)
         self.g = model.prior.coef  # (k, ks)
         self.m0 = model.prior.predict(scores)[0]
         self.p0 = np.linalg.inv(model.prior_cov + self.g @ cov_s @ self.g.T)
