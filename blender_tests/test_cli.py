@@ -211,11 +211,15 @@ def test_train_then_a_batch_with_bad_files(demo, batch_dir, tmp_path):
     assert rep["n_ok"] == 2 and {f["id"] for f in rep["failed"]} == {"corrupt", "wrongmodel"}
     # the written face is the model's prediction for the skull read back from the file
     for i in HELD:
-        want = m.reconstruct(read_mesh(skulls / f"{i}_skull.ply").vertices).vertices
+        want = m.reconstruct(read_mesh(skulls / f"{i}_skull.ply").vertices)
         got = read_mesh(rec_out / f"{i}_skull" / f"{i}_skull_face.ply")
         assert np.array_equal(got.faces, m.face_faces)
-        np.testing.assert_allclose(got.vertices, want, atol=FIT_ATOL_MM)
+        np.testing.assert_allclose(got.vertices, want.vertices, atol=FIT_ATOL_MM)
         assert rec[f"{i}_skull"]["row"]["correspondence"] == "template"
+        # how unlike the training skulls it is; a held-out demo skull is not
+        pred = rec[f"{i}_skull"]["result"]["prediction"]
+        assert pred["skull_t2"] == pytest.approx(want.skull_t2, rel=1e-4)
+        assert not rec[f"{i}_skull"]["warnings"]
 
     # --resume: nothing finished is done again (records and files untouched)
     keep = [rec_out / "cases" / "demo012_skull.json",

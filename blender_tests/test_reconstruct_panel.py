@@ -207,6 +207,26 @@ def test_a_skull_without_mandible_is_registered_then_predicted(fresh_scene, trai
     assert ("prop", "value") in _draw(panels.CFR_PT_reconstruct, bpy.context)  # key sliders
 
 
+def test_a_skull_unlike_the_training_skulls_is_flagged_not_refused(fresh_scene, trained):
+    cohort, model, _ = trained
+    mean = model.skull_pca.mean.reshape(-1, 3)
+    odd = TriMesh(mean + 4.0 * (cohort.skulls[HELD_OUT] - mean), cohort.skull_faces)
+    _skull(fresh_scene, trained, odd)
+    assert bpy.ops.cfr.reconstruct() == {"FINISHED"}
+    rec = bpy.data.objects["Skull.reconstruction"]
+    assert rec["cfr_skull_t2"] > model.meta["skull_t2_held_out"]["p99"]
+    assert rec["cfr_warnings"].startswith("This skull is unlike the model's training skulls")
+    assert "the face is extrapolated" in _text(panels.CFR_PT_reconstruct, bpy.context)
+
+
+def test_a_typical_skull_carries_no_warning(fresh_scene, trained):
+    _skull(fresh_scene, trained)
+    assert bpy.ops.cfr.reconstruct() == {"FINISHED"}
+    rec = bpy.data.objects["Skull.reconstruction"]
+    assert rec["cfr_warnings"] == ""
+    assert "extrapolated" not in _text(panels.CFR_PT_reconstruct, bpy.context)
+
+
 def test_a_failed_registration_is_refused_with_its_report(fresh_scene, trained):
     cohort, _, _ = trained
     skull = _skull(fresh_scene, trained, skull_without_mandible(cohort, HELD_OUT).mesh)

@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     t_train = time.perf_counter() - t0
     print(f"training one HF-GGR model on all {n} subjects (2 worker processes for the "
           f"grids): {t_train:.1f} s "
-          f"({model.meta['parameters']['pls_components']} PLS components, skull "
+          f"({model.meta['parameters']['pls_components']} PLS components, prior ridge "
+          f"{model.meta['parameters']['prior_ridge_lambda']:.2g}, skull "
           f"{model.skull_pca.n_modes} / face {model.face_pca.n_modes} PCA modes)", flush=True)
 
     subjects = np.linspace(0, n - 1, folds).round().astype(int)

@@ -670,9 +670,10 @@ def reconstruct_case(case: batch.Case, ctx: Context) -> dict:
                                   "unmatched_share": q.unmatched_share,
                                   "description": q.describe()}
     sd = np.asarray(pred.sd_mm, dtype=np.float64)
+    warnings.extend(pred.warnings)
     result["prediction"] = {"fit": a.fit, "iterations": pred.iterations,
                             "grid_residual_mm": pred.residual_mm,
-                            "observed_share": pred.observed_share,
+                            "observed_share": pred.observed_share, "skull_t2": pred.skull_t2,
                             "seconds": time.perf_counter() - t0}
     result["uncertainty_mm"] = _stats(sd)
     result["face"] = {"n_vertices": face.n_vertices, "n_faces": face.n_faces}

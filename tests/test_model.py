@@ -8,11 +8,13 @@ from sklearn.cross_decomposition import PLSRegression
 from cfr_addon.engine.cohort import demo_cohort
 from cfr_addon.engine.model import (
     PCA,
+    RIDGE_GRID,
     HFGGRModel,
     LinearMap,
     ModelError,
     TrainingData,
     choose_pls_components,
+    choose_ridge,
     fit_pls,
     fit_ridge,
     normal_distances,
@@ -90,11 +92,49 @@ def test_ridge_and_the_skull_prior_recover_a_linear_relation():
     lin = fit_ridge(x, y, rel_lambda=0.0)
     assert np.allclose(lin.coef, w) and np.allclose(lin.predict(x), y)
     noisy = y + 0.3 * rng.normal(size=y.shape)
-    prior, cov, k = skull_face_prior(x, noisy, folds=5)
-    assert k >= 3  # at least the rank of the relation
+    prior, cov, lam = skull_face_prior(x, noisy, folds=5)
+    assert lam in RIDGE_GRID
     assert np.abs(prior.coef - w).max() < 0.1
     # the cross-validated error covariance is about the noise's, 0.09 I (plus the floor)
     assert np.allclose(cov, 0.09 * np.eye(3), atol=0.04)
+
+
+def test_ridge_matches_scikit_learn_and_cross_validation_picks_the_strength():
+    from sklearn.linear_model import Ridge
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(50, 6)) * np.array([5.0, 3.0, 2.0, 1.0, 0.5, 0.2])
+    y = x[:, :2] @ rng.normal(size=(2, 4)) + rng.normal(size=(50, 4))
+    lin = fit_ridge(x, y, rel_lambda=0.3)
+    # the strength is relative: 0.3 x the mean column variance (sum of squares / columns)
+    xc = x - x.mean(axis=0)
+    alpha = 0.3 * float((xc**2).sum()) / x.shape[1]
+    sk = Ridge(alpha=alpha).fit(x, y)
+    assert np.allclose(lin.coef, sk.coef_) and np.allclose(lin.predict(x), sk.predict(x))
+    # an exact relation wants the weakest ridge, a response of pure noise the strongest
+    exact, err = choose_ridge(x, x @ rng.normal(size=(6, 3)))
+    assert exact == RIDGE_GRID[0] and err[0] == err.min()
+    noise, _ = choose_ridge(x, rng.normal(size=(50, 3)))
+    assert noise == RIDGE_GRID[-1]
+
+
+def test_a_skull_far_outside_the_training_skulls_gets_a_warning(split, model):
+    data, _, test = split
+    held = model.meta["skull_t2_held_out"]
+    assert 0.0 < held["median"] < held["p99"]
+    typical = model.reconstruct(data.skulls[test[0]])
+    assert typical.skull_t2 < held["p99"] and typical.warnings == ()
+    mean = model.skull_pca.mean.reshape(-1, 3)
+    odd = model.reconstruct(mean + 4.0 * (data.skulls[test[0]] - mean))
+    # T^2 is quadratic in the scores (up to the rigid alignment's share of the change)
+    assert odd.skull_t2 == pytest.approx(16.0 * typical.skull_t2, rel=0.2)
+    assert len(odd.warnings) == 1 and "unlike the model's training skulls" in odd.warnings[0]
+    # a model without the limit (trained before the check) gives no warning
+    from dataclasses import replace
+
+    old = replace(model, meta={k: v for k, v in model.meta.items()
+                               if k != "skull_t2_held_out"})
+    assert old.reconstruct(mean + 4.0 * (data.skulls[test[0]] - mean)).warnings == ()
 
 
 def test_normal_distances_are_signed_offsets_along_the_normal():

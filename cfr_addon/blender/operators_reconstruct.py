@@ -397,6 +397,8 @@ def reconstruction_properties(*, skull_name: str, model_label: str, meta: dict, 
                              if quality is None else quality.describe()),
         "cfr_iterations": int(rec.iterations), "cfr_residual_mm": float(rec.residual_mm),
         "cfr_observed_share": float(rec.observed_share),
+        "cfr_skull_t2": float(rec.skull_t2),
+        "cfr_warnings": "; ".join(rec.warnings),
         "cfr_seconds": float(seconds), "cfr_prediction_seconds": float(rec.seconds),
         "cfr_uncertainty_mean_mm": float(np.mean(sd_mm)),
         "cfr_uncertainty_max_mm": float(np.max(sd_mm)),
@@ -513,9 +515,10 @@ class CFR_OT_reconstruct(StepsMixin, bpy.types.Operator):
             obj[k] = v
         _select_only(context, obj)
         reg = "template topology" if quality is None else props["cfr_registration"]
-        self.report({"INFO"}, f"{obj.name}: {face.n_vertices} vertices, {len(deltas)} shape "
-                              f"keys, uncertainty {props['cfr_uncertainty_mean_mm']:.1f} mm "
-                              f"on average; {reg}.")
+        self.report({"WARNING"} if rec.warnings else {"INFO"},
+                    f"{obj.name}: {face.n_vertices} vertices, {len(deltas)} shape keys, "
+                    f"uncertainty {props['cfr_uncertainty_mean_mm']:.1f} mm on average; "
+                    f"{reg}." + "".join(" " + w for w in rec.warnings))
         set_status(context, None)
 
 

@@ -333,6 +333,9 @@ class CFR_PT_reconstruct(_CFRPanel, bpy.types.Panel):
                        f"{_fmt(rec.get('cfr_seconds'), 1)} s")
         syn = " SYNTHETIC" if rec.get("cfr_model_synthetic") else ""
         col.label(text=f"Model: {rec.get('cfr_model_subjects', '?')}{syn} subjects")
+        if rec.get("cfr_warnings"):
+            col.label(text="Skull unlike the training skulls: the face is extrapolated",
+                      icon="ERROR")
         col.label(text=f"Uncertainty (SD): mean {_fmt(rec.get('cfr_uncertainty_mean_mm'), 1)}"
                        f" mm, max {_fmt(rec.get('cfr_uncertainty_max_mm'), 1)} mm")
         _show_button(layout, rec, COLOR_UNCERTAINTY)

@@ -19,7 +19,8 @@ moving. Two fits (`reconstruct(prior=...)`):
 - "face", the paper's: the prior is the face PCA's (variances), the grid residuals are 3-D
   and independent with the cross-validated grid error as variance;
 - "skull", the default (an improvement measured in docs/reconstruction.md): the prior is the
-  face the skull itself predicts (PLSR of face PCA scores on skull PCA scores, with its
+  face the skull itself predicts (cross-validated ridge regression of face PCA scores on
+  skull PCA scores, with its
   cross-validated error covariance), and the grid is evidence on top of it, through each
   point's distance from the face along the normal (closest points only pin that
   direction) with the cross-validated covariance of those distances (grid errors are
@@ -141,6 +142,12 @@ class PCA:
         return self.mean + np.atleast_2d(scores) @ self.components
 
 
+def hotelling_t2(pca: PCA, scores: np.ndarray) -> np.ndarray:
+    """Hotelling T^2 of PCA scores (..., k): the squared scores over the mode variances,
+    summed (about k for a typical member of the training population)."""
+    return (np.asarray(scores) ** 2 / pca.variances).sum(axis=-1)
+
+
 @dataclass(frozen=True)
 class LinearMap:
     """y = (x - x_mean) @ coef.T + intercept: a fitted PLSR (or any linear regression)."""
@@ -180,34 +187,51 @@ def fit_ridge(x: np.ndarray, y: np.ndarray, rel_lambda: float = 1e-3) -> LinearM
     return LinearMap(xm, coef, ym)
 
 
-def skull_face_prior(skull_scores: np.ndarray, face_scores: np.ndarray, folds: int = 5,
-                     seed: int = 0, n_components: int | None = None, max_components: int = 15
-                     ) -> tuple[LinearMap, np.ndarray, int]:
-    """The face a skull predicts, as the prior of the "skull" fit: PLSR from skull scores
-    (S, ks) to face scores (S, kf) with n_components (default: chosen by K-fold
-    cross-validation), the K-fold cross-validated covariance (kf, kf) of its error (floored
-    on the diagonal by 1e-3 of its mean, so it stays invertible when there are fewer
-    subjects than modes), and the number of components.
+#: Candidate ridge strengths of the skull's own face prediction, as multiples of the mean
+#: variance of the skull scores; K-fold cross-validation picks one (the demo cohort: 0.18).
+RIDGE_GRID = tuple(np.logspace(-3.0, 0.0, 13).tolist())
 
-    Why PLSR and not the classical PCA method's least squares: both predict the demo
-    cohort's held-out faces about equally well (20 folds: 2.89 and 2.86 mm with the grid),
-    but the real CT skull lies far outside the training skulls (Hotelling T^2 of its scores
-    223 against a median of 18) and least squares extrapolated its face badly (global
-    similarity to the real skin 0.23 against 0.59 with PLSR's few components)."""
+
+def choose_ridge(x: np.ndarray, y: np.ndarray, folds: int = 5, seed: int = 0,
+                 grid: tuple[float, ...] = RIDGE_GRID) -> tuple[float, np.ndarray]:
+    """The relative ridge strength from `grid` with the least K-fold cross-validated squared
+    error of y (S, q) regressed on x (S, p), and the error per candidate (mean square)."""
+    err = np.zeros(len(grid))
+    for train, test in KFold(folds, shuffle=True, random_state=seed).split(x):
+        for j, lam in enumerate(grid):  # a dozen candidates, each a small solve
+            err[j] += ((fit_ridge(x[train], y[train], lam).predict(x[test]) - y[test]) ** 2).sum()
+    err /= y.size
+    return float(grid[int(np.argmin(err))]), err
+
+
+def skull_face_prior(skull_scores: np.ndarray, face_scores: np.ndarray, folds: int = 5,
+                     seed: int = 0, rel_lambda: float | None = None
+                     ) -> tuple[LinearMap, np.ndarray, float]:
+    """The face a skull predicts, as the prior of the "skull" fit: ridge regression of face
+    scores (S, kf) on skull scores (S, ks) with strength rel_lambda (default: chosen by
+    K-fold cross-validation, `choose_ridge`), the K-fold cross-validated covariance (kf, kf)
+    of its error (floored on the diagonal by 1e-3 of its mean, so it stays invertible when
+    there are fewer subjects than modes), and the strength.
+
+    Why a cross-validated ridge: on the demo cohort's 120 leave-one-out folds it predicts
+    held-out faces to 2.70 mm against 2.83 mm for the near-unregularised least squares of
+    the classical PCA method and 2.83 mm for PLSR with cross-validated components (4: PLSR's
+    squared-error optimum, which is not its mean-error optimum here); see
+    docs/reconstruction.md, also for the real CT skull."""
     folds = min(folds, len(skull_scores) // 2)
     if folds < 2:  # too few subjects to cross-validate: the face scores' own spread
+        lam = RIDGE_GRID[-1] if rel_lambda is None else rel_lambda
         spread = np.diag(np.var(face_scores, axis=0, ddof=1) + 1e-12)
-        return fit_pls(skull_scores, face_scores, n_components or 1), spread, n_components or 1
-    if n_components is None:
-        n_components, _ = choose_pls_components(skull_scores, face_scores, max_components,
-                                                folds, seed)
+        return fit_ridge(skull_scores, face_scores, lam), spread, lam
+    if rel_lambda is None:
+        rel_lambda, _ = choose_ridge(skull_scores, face_scores, folds, seed)
     err = np.zeros_like(face_scores)
     for tr, te in KFold(folds, shuffle=True, random_state=seed).split(skull_scores):
-        err[te] = fit_pls(skull_scores[tr], face_scores[tr], n_components).predict(
+        err[te] = fit_ridge(skull_scores[tr], face_scores[tr], rel_lambda).predict(
             skull_scores[te]) - face_scores[te]
     cov = err.T @ err / max(len(err), 1)
     cov += np.eye(len(cov)) * 1e-3 * max(float(np.trace(cov)) / max(len(cov), 1), 1e-12)
-    return fit_pls(skull_scores, face_scores, n_components), cov, n_components
+    return fit_ridge(skull_scores, face_scores, rel_lambda), cov, rel_lambda
 
 
 def choose_pls_components(x: np.ndarray, y: np.ndarray, max_components: int = 15,
@@ -289,7 +313,8 @@ class Reconstruction:
     typical error is smaller than it, as RMS weighs the worst subjects most;
     grid_predicted / grid_fitted (N, 3) mm; coefficients of the face PCA; iterations of the
     fit and the final grid residual (RMS, mm); observed_share of skull vertices that carried
-    evidence."""
+    evidence; skull_t2 the Hotelling T^2 of the skull's PCA scores (how unlike the training
+    skulls it is); warnings: sentences for the user (e.g. an extrapolated face)."""
 
     vertices: np.ndarray
     sd_mm: np.ndarray
@@ -300,6 +325,8 @@ class Reconstruction:
     residual_mm: float
     observed_share: float
     seconds: float
+    skull_t2: float = float("nan")
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -412,8 +439,10 @@ class HFGGRModel:
         residual = float(np.sqrt(((fitted - target) ** 2).sum(axis=1).mean()))
         sd = self._predictive_sd(jac, comps, cov_s)
         obs_share = 1.0 if observed is None else float(np.mean(observed))
+        t2 = float(hotelling_t2(self.skull_pca, scores))
         return Reconstruction(back.apply(face), sd, back.apply(target), back.apply(fitted), mu,
-                              iterations, residual, obs_share, time.perf_counter() - t0)
+                              iterations, residual, obs_share, time.perf_counter() - t0, t2,
+                              self._unusual_skull(t2))
 
     def skull_predicted_face(self, skull: np.ndarray, observed: np.ndarray | None = None
                              ) -> np.ndarray:
@@ -423,6 +452,17 @@ class HFGGRModel:
         sk, back = self._in_model_frame(skull, observed)
         mu = self.prior.predict(self.skull_scores(sk, observed)[0])[0]
         return back.apply(self.face_pca.reconstruct(mu)[0].reshape(-1, 3))
+
+    def _unusual_skull(self, t2: float) -> tuple[str, ...]:
+        """A warning when the skull's T^2 exceeds that of 99 % of the held-out training
+        skulls (models trained before this check carry no limit and give none)."""
+        limit = (self.meta.get("skull_t2_held_out") or {}).get("p99")
+        if limit is None or not t2 > limit:
+            return ()
+        return (f"This skull is unlike the model's training skulls (Hotelling T^2 {t2:.0f}; "
+                f"99 % of held-out training skulls are below {limit:.0f}), so the face is an "
+                "extrapolation: treat it as a rough guess, or train a model on skulls like "
+                "it.",)
 
     def _in_model_frame(self, skull: np.ndarray, observed: np.ndarray | None
                         ) -> tuple[np.ndarray, Rigid]:
@@ -435,9 +475,7 @@ class HFGGRModel:
         if not np.isfinite(sk[observed] if observed is not None else sk).all():
             raise MeshError("The skull has NaN or infinite coordinates.")
         w = None if observed is None else np.asarray(observed, dtype=np.float64)
-        to_model = procrustes(sk, self.skull_pca.mean.reshape(-1, 3), weights=w)
-        back = Rigid(to_model.rotation.T, -to_model.translation @ to_model.rotation)
-        return to_model.apply(sk), back
+        return skull_into_frame(sk, self.skull_pca.mean.reshape(-1, 3), w)
 
     def _local_closest(self) -> LocalClosest:
         """Local closest-point search on the face template, built once per topology (it
@@ -673,6 +711,25 @@ class TrainingData:
                             tuple(cohort.ids), int(tip))
 
 
+def aligned_training_data(data: TrainingData) -> tuple[TrainingData, list[Rigid]]:
+    """The cohort in a model's frame: each subject's skull and face moved by the rigid motion
+    that aligns its skull to the mean skull (generalised Procrustes, true size), and those
+    motions. Every reconstruction method of validation.py trains in this frame."""
+    fits, _ = generalized_procrustes(data.skulls)
+    skulls = np.stack([f.apply(x) for f, x in zip(fits, data.skulls, strict=True)])
+    faces = np.stack([f.apply(x) for f, x in zip(fits, data.faces, strict=True)])
+    return replace(data, skulls=skulls, faces=faces), fits
+
+
+def skull_into_frame(skull: np.ndarray, mean_skull: np.ndarray,
+                     weights: np.ndarray | None = None) -> tuple[np.ndarray, Rigid]:
+    """A skull (Vs, 3) mm in correspondence moved onto a model's mean skull (Vs, 3) by
+    rigid Procrustes (weights (Vs,), e.g. the observed vertices), and the motion back."""
+    to_model = procrustes(skull, mean_skull, weights=weights)
+    back = Rigid(to_model.rotation.T, -to_model.translation @ to_model.rotation)
+    return to_model.apply(skull), back
+
+
 def face_paths(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec
                ) -> tuple[TriMesh, list, float]:
     """Heat distance from the nose tip and the geodesic paths from the spec's targets on one
@@ -773,11 +830,8 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     t_grid = time.perf_counter() - t0
     # one common frame: each subject's skull (and with it its face and grid) rigidly
     # aligned to the mean skull; new skulls are aligned the same way before prediction
-    fits, _ = generalized_procrustes(data.skulls)
-    skulls = np.stack([f.apply(x) for f, x in zip(fits, data.skulls, strict=True)])
-    faces = np.stack([f.apply(x) for f, x in zip(fits, data.faces, strict=True)])
+    data, fits = aligned_training_data(data)
     y = np.stack([f.apply(g.reshape(-1, 3)).ravel() for f, g in zip(fits, y, strict=True)])
-    data = replace(data, skulls=skulls, faces=faces)
     xs = data.skulls.reshape(s, -1)
     xf = data.faces.reshape(s, -1)
     t_align = time.perf_counter() - t0 - t_grid
@@ -787,8 +841,7 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     n_comp, cv_err = choose_pls_components(scores, y, max_pls_components, folds, seed)
     t_fit = time.perf_counter() - t0 - t_grid - t_align
     pls = fit_pls(scores, y, n_comp)
-    prior, prior_cov, prior_comp = skull_face_prior(scores, face_pca.scores(xf), folds, seed,
-                                                    max_components=max_pls_components)
+    prior, prior_cov, prior_lambda = skull_face_prior(scores, face_pca.scores(xf), folds, seed)
     skull_res = float(((xs - skull_pca.reconstruct(scores)) ** 2).mean())
 
     # cross-validation, first the grid: each subject's grid predicted by a model without
@@ -799,6 +852,7 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
     normal_err = np.zeros((s, n_grid_pts))
     grid_sq = 0.0
     skull_oos_sq = 0.0
+    held_t2: list[float] = []  # how unlike the rest each held-out skull is
     n_folds = min(folds, s)
     fold_parts = []
     for train_idx, test_idx in KFold(n_folds, shuffle=True, random_state=seed).split(xs):
@@ -806,6 +860,7 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         fp_ = PCA.fit(xf[train_idx], face_explained)
         held = xs[test_idx]
         skull_oos_sq += ((held - sp_.reconstruct(sp_.scores(held))) ** 2).sum()
+        held_t2.extend(hotelling_t2(sp_, sp_.scores(held)).tolist())
         pl = fit_pls(sp_.scores(xs[train_idx]), y[train_idx], n_comp)
         pred_grid = pl.predict(sp_.scores(held))
         grid_sq += ((pred_grid - y[test_idx]) ** 2).sum()
@@ -830,7 +885,8 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
         if not picked:
             continue
         pr_, pr_cov, _ = skull_face_prior(sp_.scores(xs[train_idx]),
-                                          fp_.scores(xf[train_idx]), folds, seed, prior_comp)
+                                          fp_.scores(xf[train_idx]), folds, seed,
+                                          prior_lambda)
         fold = HFGGRModel(data.skull_faces, data.face_faces, sp_, fp_, pl, spec,
                           float(cv_err[n_comp - 1]), np.zeros(nv),
                           _mean_grid(fp_, data.face_faces, spec), pr_, pr_cov, normal_cov)
@@ -845,12 +901,14 @@ def train(data: TrainingData, *, n_paths: int = N_PATHS, n_steps: int = N_STEPS,
                        "skull_explained": skull_explained, "face_explained": face_explained,
                        "pls_components": n_comp, "folds": folds, "seed": seed,
                        "normal_noise_ridge": NORMAL_NOISE_RIDGE,
-                       "prior_pls_components": prior_comp},
+                       "prior_ridge_lambda": prior_lambda},
         "pls_cv_error_mm2": cv_err.tolist(),
         "grid_normal_error": {"rms_mm": float(np.sqrt(np.mean(normal_err**2))),
                               "independent_observations": n_independent},
         # out-of-sample: how far a new skull lies from the PCA span, per coordinate (mm^2)
         "skull_residual_var": max(skull_oos_sq / max(xs.size, 1), skull_res, 1e-6),
+        "skull_t2_held_out": {"median": float(np.median(held_t2)),
+                              "p99": float(np.percentile(held_t2, 99))},
         "skull_modes": skull_pca.n_modes, "face_modes": face_pca.n_modes,
         "seconds": {"grids": t_grid, "align": t_align, "fit": t_fit,
                     "cross_validation": time.perf_counter() - t0 - t_grid - t_align - t_fit,

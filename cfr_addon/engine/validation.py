@@ -5,12 +5,15 @@ HF-GGR paper's section 4 (its Tables 1, 4 and 5), methods side by side on the sa
   face as prior, the grid as evidence);
 - "hfggr_paper": the same model with the paper's fit (face PCA prior);
 - "pca": the classical PCA method: linear regression from skull PCA scores to face PCA
-  scores over whole faces (ridge-stabilised least squares), in the cohort's own frame;
-- "skull_prior": the "hfggr" fit's prior alone (PLSR from skull PCA scores to face PCA
-  scores, in the HF-GGR model's frame: every subject rigidly aligned to the mean skull, as
-  any skull in any pose must be), i.e. what the geodesic grid adds to it;
+  scores over whole faces (least squares, stabilised by a tiny ridge);
+- "skull_prior": the "hfggr" fit's prior alone (the same regression with a cross-validated
+  ridge strength), i.e. what the geodesic grid adds to it;
 - "dense_plsr": PLSR from skull PCA scores to all face vertices (the "all points" model);
-- "mean_face": the mean training face (no skull information at all).
+- "mean_face": the mean training face, placed on the skull (no skull shape information).
+
+Every method sees the same input in the same frame: trained on the fold's subjects rigidly
+aligned to their mean skull, the held-out skull aligned to it and its face moved back
+(`model.aligned_training_data`, `model.skull_into_frame`), as any skull in any pose must be.
 
 Per subject: vertex-to-vertex Euclidean error (min, mean, max, mm), the surface deviation
 from the true face (share of area within 2.5 mm), errors per facial region, and times.
@@ -29,9 +32,11 @@ from .model import (
     GridSpec,
     HFGGRModel,
     TrainingData,
+    aligned_training_data,
     choose_pls_components,
     fit_pls,
     fit_ridge,
+    skull_into_frame,
     train,
     training_grids,
 )
@@ -68,14 +73,18 @@ def vertex_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(pred) - np.asarray(true), axis=1)
 
 
-def _baselines(data: TrainingData, train_idx: np.ndarray, skull_explained: float,
-               face_explained: float, max_components: int, seed: int
+def _baselines(train_data: TrainingData, skull_explained: float, face_explained: float,
+               max_components: int, seed: int
                ) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
-    """Fitted baseline predictors skull (Vs, 3) -> face (Vf, 3) for one fold."""
-    s = len(train_idx)
-    xs = data.skulls[train_idx].reshape(s, -1)
-    xf = data.faces[train_idx].reshape(s, -1)
-    nv = data.faces.shape[1]
+    """Baseline predictors skull (Vs, 3) -> face (Vf, 3) fitted to one fold, in the same
+    frame as the fold's HF-GGR model: trained on the subjects aligned to their mean skull,
+    each new skull aligned to it and its face moved back (the same input for every method;
+    the demo cohort's shared generator frame is a privilege no real skull has)."""
+    s = len(train_data.skulls)
+    sub, _ = aligned_training_data(train_data)
+    xs = sub.skulls.reshape(s, -1)
+    xf = sub.faces.reshape(s, -1)
+    nv = sub.faces.shape[1]
     sk = PCA.fit(xs, skull_explained)
     fa = PCA.fit(xf, face_explained)
     zs, zf = sk.scores(xs), fa.scores(xf)
@@ -87,14 +96,20 @@ def _baselines(data: TrainingData, train_idx: np.ndarray, skull_explained: float
     zall = full.scores(xf)
     k, _ = choose_pls_components(zs, zall, max_components, 5, seed)
     dense_s = fit_pls(zs, zall, k)
-    mean_face = xf.mean(axis=0).reshape(nv, 3)
-    return {
-        "pca": lambda skull: fa.reconstruct(w.predict(sk.scores(skull.ravel())))[0].reshape(
-            nv, 3),
-        "dense_plsr": lambda skull: full.reconstruct(
-            dense_s.predict(sk.scores(skull.ravel())))[0].reshape(nv, 3),
-        "mean_face": lambda skull: mean_face,
+    mean_face = xf.mean(axis=0)
+    predictors = {
+        "pca": lambda z: fa.reconstruct(w.predict(z))[0],
+        "dense_plsr": lambda z: full.reconstruct(dense_s.predict(z))[0],
+        "mean_face": lambda z: mean_face,
     }
+
+    def placed(predict: Callable[[np.ndarray], np.ndarray]):
+        def run(skull: np.ndarray) -> np.ndarray:
+            aligned, back = skull_into_frame(skull, sk.mean.reshape(-1, 3))
+            return back.apply(predict(sk.scores(aligned.ravel())).reshape(nv, 3))
+        return run
+
+    return {m: placed(f) for m, f in predictors.items()}
 
 
 def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
@@ -148,7 +163,7 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
         others = [m for m in methods if m not in _MODEL_METHODS]
         if others:
             t1 = time.perf_counter()
-            fns = _baselines(data, tr, skull_explained, face_explained, max_components, seed)
+            fns = _baselines(sub, skull_explained, face_explained, max_components, seed)
             t_train = time.perf_counter() - t1
             for m in others:
                 t2 = time.perf_counter()
