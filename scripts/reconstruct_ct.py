@@ -54,6 +54,9 @@ def run(subjects: int = 60, resolution: float = 3.0, seed: int = 0, fit: str = "
                          "unmatched_share": float(1 - out.matched.mean())},
         "evaluation": summary,
         "uncertainty_mm": {"mean": float(out.sd_mm.mean()), "max": float(out.sd_mm.max())},
+        "skull_t2": out.prediction.skull_t2,
+        "skull_t2_held_out": model.meta["skull_t2_held_out"],
+        "warnings": list(out.prediction.warnings),
         "seconds": {"data_and_training": t_train, "registration_and_prediction": t_rec},
         "_meshes": (skin, out, bone, model.skull_faces),
     }
@@ -111,6 +114,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{100 * ev['deviation_mm']['covered_share']:.0f} %): mean {dev['mean_mm']:.2f} mm, "
           f"mean |d| {dev['mean_abs_mm']:.2f} mm, RMS {dev['rms_mm']:.2f} mm, within 2.5 mm "
           f"{100 * dev['share_within']['2.5']:.0f} %")
+    held = res["skull_t2_held_out"]
+    print(f"skull T^2 {res['skull_t2']:.0f} (held-out training skulls: median "
+          f"{held['median']:.0f}, 99th percentile {held['p99']:.0f})")
+    for w in res["warnings"]:
+        print(f"warning: {w}")
     print(f"times: {res['seconds']}")
     if a.png:
         picture(res, a.png)

@@ -26,3 +26,6 @@ def test_real_ct_skull_reconstructs_end_to_end():
     # a face of the right size in the right place: on average within a centimetre
     assert np.isfinite(dev["overall"]["mean_abs_mm"]) and dev["overall"]["mean_abs_mm"] < 10.0
     assert ev["similarity"]["local"]["chin"] is None  # the CT has no chin to compare
+    # a real man's skull is far from the synthetic cohort's, and the user is told so
+    assert res["skull_t2"] > res["skull_t2_held_out"]["p99"]
+    assert len(res["warnings"]) == 1 and "extrapolation" in res["warnings"][0]
