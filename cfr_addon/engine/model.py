@@ -20,11 +20,11 @@ moving. Two fits (`reconstruct(prior=...)`):
   and independent with the cross-validated grid error as variance;
 - "skull", the default (an improvement measured in docs/reconstruction.md): the prior is the
   face the skull itself predicts (cross-validated ridge regression of face PCA scores on
-  skull PCA scores, with its
-  cross-validated error covariance), and the grid is evidence on top of it, through each
-  point's distance from the face along the normal (closest points only pin that
-  direction) with the cross-validated covariance of those distances (grid errors are
-  smooth fields: 600 points carry about 7 independent observations).
+  skull PCA scores, with its cross-validated error covariance), and the grid is evidence
+  on top of it, through each point's distance from the face along the normal (closest
+  points only pin that direction) with the cross-validated covariance of those distances
+  (grid errors are smooth fields: 600 points carry about 7 independent observations).
+  On the demo cohort the grid adds nothing to that prior (docs/reconstruction.md says why).
 
 Partial skulls: skull PCA scores are estimated from the observed template vertices only (a
 Gaussian posterior under the PCA prior); the posterior covariance is carried through the
