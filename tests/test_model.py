@@ -33,8 +33,7 @@ def split(cohort):
     data = TrainingData.from_cohort(cohort)
     test = np.array([0, 7, 13])
     tr = np.setdiff1d(np.arange(len(cohort)), test)
-    sub = TrainingData(data.skulls[tr], data.faces[tr], data.skull_faces, data.face_faces,
-                       tuple(data.ids[i] for i in tr), data.nose_tip)
+    sub = data.subset(tr)
     return data, sub, test
 
 
@@ -295,8 +294,7 @@ def test_training_grids_in_worker_processes_are_identical(split):
     from cfr_addon.engine.model import GridSpec, training_grids
 
     data = split[1]
-    sub = TrainingData(data.skulls[:4], data.faces[:4], data.skull_faces, data.face_faces,
-                       data.ids[:4], data.nose_tip)
+    sub = data.subset(slice(0, 4))
     spec = GridSpec(12, 5, sub.nose_tip, np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
     g1, s1 = training_grids(sub, spec)
     g2, s2 = training_grids(sub, spec, jobs=2)
@@ -306,8 +304,7 @@ def test_training_grids_in_worker_processes_are_identical(split):
 
 def test_training_reports_progress_and_stops_when_the_callback_raises(split):
     data = split[1]
-    sub = TrainingData(data.skulls[:6], data.faces[:6], data.skull_faces, data.face_faces,
-                       data.ids[:6], data.nose_tip)
+    sub = data.subset(slice(0, 6))
     seen = []
     train(sub, n_paths=12, n_steps=5, folds=2, progress=lambda f, what: seen.append((f, what)))
     fractions = [f for f, _ in seen]

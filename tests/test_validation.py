@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -24,11 +26,6 @@ def data(cohort):
     return TrainingData.from_cohort(cohort)
 
 
-def _subset(data: TrainingData, idx) -> TrainingData:
-    return TrainingData(data.skulls[idx], data.faces[idx], data.skull_faces, data.face_faces,
-                        tuple(data.ids[i] for i in idx), data.nose_tip)
-
-
 def test_baselines_see_no_pose_only_shape(data):
     """Every baseline works in the aligned frame, like HF-GGR: moving each training subject
     (skull and face together) and the held-out skull by its own rigid motion moves the
@@ -36,12 +33,13 @@ def test_baselines_see_no_pose_only_shape(data):
     rng = np.random.default_rng(0)
     motions = [Rigid(Rotation.random(random_state=int(s)).as_matrix(),
                      rng.normal(scale=40.0, size=3)) for s in range(len(data.skulls))]
-    moved = TrainingData(np.stack([m.apply(x) for m, x in zip(motions, data.skulls, strict=False)]),
-                         np.stack([m.apply(x) for m, x in zip(motions, data.faces, strict=False)]),
-                         data.skull_faces, data.face_faces, data.ids, data.nose_tip)
+    moved = replace(data, skulls=np.stack([m.apply(x) for m, x in zip(motions, data.skulls,
+                                                                        strict=True)]),
+                    faces=np.stack([m.apply(x) for m, x in zip(motions, data.faces,
+                                                                strict=True)]))
     tr = np.arange(1, len(data.skulls))
-    fns = _baselines(_subset(data, tr), 0.99, 0.98, 8, 0)
-    fns_moved = _baselines(_subset(moved, tr), 0.99, 0.98, 8, 0)
+    fns = _baselines(data.subset(tr), 0.99, 0.98, 8, 0)
+    fns_moved = _baselines(moved.subset(tr), 0.99, 0.98, 8, 0)
     for m, fn in fns.items():
         want = motions[0].apply(fn(data.skulls[0]))
         got = fns_moved[m](moved.skulls[0])

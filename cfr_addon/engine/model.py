@@ -710,6 +710,12 @@ class TrainingData:
                             np.asarray(cohort.skull_faces), np.asarray(cohort.face_faces),
                             tuple(cohort.ids), int(tip))
 
+    def subset(self, idx) -> TrainingData:
+        """The subjects idx (indices or a boolean mask), same templates."""
+        idx = np.arange(len(self.skulls))[idx]
+        return replace(self, skulls=self.skulls[idx], faces=self.faces[idx],
+                       ids=tuple(self.ids[i] for i in idx))
+
 
 def aligned_training_data(data: TrainingData) -> tuple[TrainingData, list[Rigid]]:
     """The cohort in a model's frame: each subject's skull and face moved by the rigid motion

@@ -139,8 +139,7 @@ def leave_one_out(data: TrainingData, *, subjects: np.ndarray | None = None,
     out: list[CaseResult] = []
     for count, i in enumerate(subjects):  # one fold per held-out subject
         tr = np.setdiff1d(np.arange(n), [i])
-        sub = TrainingData(data.skulls[tr], data.faces[tr], data.skull_faces,
-                           data.face_faces, tuple(data.ids[j] for j in tr), data.nose_tip)
+        sub = data.subset(tr)
         preds: dict[str, tuple[np.ndarray, float, float, dict]] = {}
         if set(methods) & set(_MODEL_METHODS):
             t1 = time.perf_counter()
